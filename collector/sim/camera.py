@@ -7,7 +7,7 @@ Rendering warps each printed marker tile (black marker plus a one-cell white qui
 its bounding box of the image with the floor-to-image homography; the rest of the floor is a
 uniform mid-grey. Tiles come from a small mip pyramid so a far marker is drawn from a tile near
 its on-screen size: `warpPerspective` samples and does not average, so a big tile would alias.
-Then optics blur and sensor noise. About 0.3 ms per 320 x 240 frame.
+Then optics blur and sensor noise. About 1 ms per 320 x 240 frame with ~16 markers in view.
 """
 
 from __future__ import annotations
