@@ -1,0 +1,474 @@
+"""A simulated Tello: the physics, sensors and quirks the mission has to cope with.
+
+Model (all numbers in `SimTelloSettings` / `DroneProfile`, chosen to look like a Tello EDU):
+- Velocity tracks the rc command (percent of the profile's max speed, body frame) through a
+  first-order lag (0.4 s horizontal, 0.3 s vertical) with acceleration limits (2.0 / 1.5 m/s^2);
+  horizontal speed is capped at the profile's max (1 m/s), vertical at 0.7 m/s. Yaw rate tracks
+  the rc yaw the same way (0.2 s). The drone tilts with the acceleration it commands
+  (pitch = -atan(a_fwd / g), roll = atan(a_right / g)).
+- Wind: a slowly varying random acceleration (Ornstein-Uhlenbeck, 0.05 m/s^2, 3 s).
+- ToF: the distance along the tilted body axis, 1 cm noise, printed as int cm, at least 10;
+  6553 beyond 4 m or on a random dropout. `h`: height since take-off with a slow baro drift, in
+  10 cm steps. Battery: 13 min of hover from 100 %, up to 30 % more at full speed.
+- Commands arrive 60-90 ms after they are sent; state is sampled at 10 Hz and `state()` returns
+  the last sample; the camera renders at 15 Hz and each image reaches `frame()` 0.1 s late.
+- `takeoff` spins up for 1 s and climbs to 0.8 m; `land` descends at 0.4 m/s; 15 s without a
+  command lands it (as a real Tello does); below 5 % battery it lands.
+- Physics runs lazily: every call first steps the model (fixed 10 ms steps) up to `clock.now()`.
+  A pose history (`true_pose(t)`, interpolated) lets simulated sensors ask where the drone was.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from collector.clock import Clock
+from collector.drone.base import (
+    AUTO_LAND_S,
+    TELLO,
+    TOF_OUT_OF_RANGE,
+    CameraFrame,
+    DroneError,
+    DroneProfile,
+    DroneState,
+    clamp_rc,
+)
+from collector.grid import Grid
+
+G = 9.81
+LANDED, SPINUP, TAKEOFF, FLYING, LANDING, FALLING = "landed", "spinup", "takeoff", "flying", "landing", "falling"
+MOTORS_ON = (SPINUP, TAKEOFF, FLYING, LANDING)
+
+
+@dataclass
+class SimTelloSettings:
+    pad: tuple[float, float] | None = None  # take-off pad (x, y) on the floor; None: the grid's origin
+    pad_yaw_deg: float = 0.0  # yaw on the pad (clockwise from room +x)
+    physics_dt: float = 0.01
+    state_rate_hz: float = 10.0
+    camera_rate_hz: float = 15.0
+    video_latency_s: float = 0.1
+    latency_jitter_s: float = 0.03  # added uniformly on top of `SimFaults.command_latency_s`
+    horizontal_tau_s: float = 0.4
+    vertical_tau_s: float = 0.3
+    yaw_tau_s: float = 0.2
+    max_horizontal_accel: float = 2.0
+    max_vertical_accel: float = 1.5
+    wind_accel_std: float = 0.05  # m/s^2 horizontal (a quarter of it vertical)
+    wind_tau_s: float = 3.0
+    tof_noise_cm: float = 1.0
+    tof_max_m: float = 4.0
+    baro_drift_cm_per_sqrt_s: float = 0.5
+    height_step_cm: int = 10
+    min_height: float = 0.2  # rc cannot push the drone lower than this (m)
+    max_height: float | None = None  # None: 0.1 m under the room's ceiling
+    spinup_s: float = 1.0
+    takeoff_climb_speed: float = 0.5
+    land_speed: float = 0.4
+    standby_drain_per_s: float = 0.005  # % per second, motors off
+    move_drain_gain: float = 0.3  # extra drain at full horizontal speed (fraction of hover drain)
+    low_battery_land: float = 5.0
+    history_s: float = 120.0  # how far back `true_pose` can look
+
+
+@dataclass
+class SimFaults:
+    """Switches for fault-injection tests; flip them at any time."""
+
+    tof_dropout_rate: float = 0.01  # chance that a state sample prints tof 6553
+    battery_drain_factor: float = 1.0
+    command_latency_s: float = 0.06
+    stale_state: bool = False  # state stops updating (djitellopy's dead state thread)
+    wind_scale: float = 1.0
+
+
+@dataclass
+class _Body:
+    x: float
+    y: float
+    z: float = 0.0
+    yaw: float = 0.0  # deg, clockwise from room +x (vision's convention), unwrapped
+    vx: float = 0.0
+    vy: float = 0.0
+    vz: float = 0.0
+    yaw_rate: float = 0.0  # deg/s, clockwise
+    pitch: float = 0.0
+    roll: float = 0.0
+    wind: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+class SimTello:
+    """A simulated Tello that implements `collector.drone.base.Drone` on a shared clock."""
+
+    def __init__(self, clock: Clock, grid: Grid, settings: SimTelloSettings | None = None, seed: int = 0,
+                 profile: DroneProfile = TELLO, camera: Any = None, faults: SimFaults | None = None):
+        self.clock, self.grid, self.profile = clock, grid, profile
+        self.settings = s = settings or SimTelloSettings()
+        self.faults = faults or SimFaults()
+        self.seed = seed
+        self._camera = camera  # anything with render(position, yaw_deg, pitch_deg, roll_deg); lazy default
+        seeds = np.random.SeedSequence(seed).spawn(3)
+        self._rng_wind, self._rng_sensor, self._rng_cmd = (np.random.default_rng(q) for q in seeds)
+        self._noise: list[list[float]] = []
+        self._noise_i = 0
+        pad = s.pad if s.pad is not None else grid.origin
+        self._body = _Body(float(pad[0]), float(pad[1]), yaw=float(s.pad_yaw_deg))
+        self._yaw0 = float(s.pad_yaw_deg)  # the Tello's yaw is relative to its power-on heading
+        self._max_height = s.max_height if s.max_height is not None else grid.room.ceiling - 0.1
+        self._lock = threading.RLock()
+        self._t = clock.now()
+        self._mode = LANDED
+        self._mode_until = 0.0
+        self._rc = (0, 0, 0, 0)
+        self._queue: deque[tuple[float, tuple]] = deque()
+        self._last_apply = -math.inf
+        self._connected = False
+        self._last_cmd_t = self._t
+        self.battery = 100.0
+        self._baro_drift = 0.0
+        self._state: DroneState | None = None
+        self._next_state_t = self._t
+        self._frame: CameraFrame | None = None
+        cap = int(s.history_s / s.physics_dt) + 2
+        self._hist = np.zeros((2 * cap, 7))  # t, x, y, z, yaw, pitch, roll
+        self._hist_cap, self._hist_n = cap, 0
+        self._record()
+        self._sample_state()
+
+    # -- the Drone interface --------------------------------------------------------------------
+
+    def connect(self) -> None:
+        with self._lock:
+            self._advance()
+            self._connected = True
+            self._last_cmd_t = self._t
+
+    def disconnect(self) -> None:
+        with self._lock:
+            self._advance()
+            self._connected = False
+
+    def takeoff(self) -> None:
+        with self._lock:
+            self._require_connected("takeoff")
+            self._advance()
+            if self._mode != LANDED:
+                raise DroneError(f"takeoff refused: the drone is {self._mode}")
+            if self.battery < self.profile.min_takeoff_battery:
+                need = self.profile.min_takeoff_battery
+                raise DroneError(f"takeoff refused: battery {self.battery:.0f} % < {need} %")
+            self._enqueue(("takeoff",))
+        self._wait_for(lambda: self._mode == FLYING, {LANDED, FALLING}, 20.0, "takeoff")
+
+    def land(self) -> None:
+        with self._lock:
+            self._require_connected("land")
+            self._advance()
+            if self._mode == LANDED:
+                return
+            self._enqueue(("land",))
+        self._wait_for(lambda: self._mode == LANDED, set(), 30.0, "land")
+
+    def emergency(self) -> None:
+        with self._lock:
+            self._advance()
+            self._enqueue(("emergency",))
+
+    def send_rc(self, lr: int, fb: int, ud: int, yaw: int) -> None:
+        rc = (clamp_rc(lr, "lr"), clamp_rc(fb, "fb"), clamp_rc(ud, "ud"), clamp_rc(yaw, "yaw"))
+        with self._lock:
+            self._require_connected("rc")
+            self._advance()
+            self._enqueue(("rc", rc))
+
+    def keepalive(self) -> None:
+        with self._lock:
+            self._advance()
+            if self._connected:
+                self._enqueue(("keepalive",))
+
+    def state(self) -> DroneState:
+        with self._lock:
+            self._advance()
+            assert self._state is not None
+            return self._state
+
+    def frame(self) -> CameraFrame | None:
+        """The latest camera image that has reached the host (rendered at `camera_rate_hz`)."""
+        with self._lock:
+            self._advance()
+            if not self._connected:
+                return None
+            period = 1.0 / self.settings.camera_rate_hz
+            t_cap = math.floor((self._t - self.settings.video_latency_s) / period + 1e-9) * period
+            if t_cap < self._hist[0, 0]:
+                return None
+            if self._frame is not None and abs(self._frame.time - t_cap) < 1e-9:
+                return self._frame
+            from collector.vision import camera_position
+
+            x, y, z, yaw, pitch, roll = self.true_pose_full(t_cap)
+            body = (x, y, max(z, 0.02))  # on the pad the lens still sits above the floor
+            position = camera_position(body, yaw, pitch, roll, self.profile.camera_offset)
+            image = self._get_camera().render(position, yaw, pitch, roll)
+            self._frame = CameraFrame(image, t_cap)
+            return self._frame
+
+    @property
+    def is_flying(self) -> bool:
+        with self._lock:
+            self._advance()
+            return self._mode in MOTORS_ON
+
+    # -- simulator-only ------------------------------------------------------------------------
+
+    @property
+    def mode(self) -> str:
+        with self._lock:
+            self._advance()
+            return self._mode
+
+    def swap_battery(self) -> None:
+        with self._lock:
+            self._advance()
+            if self._mode != LANDED:
+                raise DroneError(f"battery swap needs the drone landed; it is {self._mode}")
+            self.battery = 100.0
+
+    def true_pose_now(self) -> tuple[float, float, float, float]:
+        with self._lock:
+            self._advance()
+            b = self._body
+            return b.x, b.y, b.z, _wrap(b.yaw)
+
+    def true_pose(self, t: float) -> tuple[float, float, float, float]:
+        """(x, y, z, yaw_deg) at clock time t, interpolated; t past the newest sample gives the newest."""
+        return self.true_pose_full(t)[:4]
+
+    def true_pose_full(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """(x, y, z, yaw, pitch, roll) at time t; raises ValueError before the kept history."""
+        with self._lock:
+            self._advance()
+            h = self._hist[: self._hist_n]
+            if t < h[0, 0] - 1e-9:
+                raise ValueError(f"true_pose: t={t:.3f} is before the kept history ({h[0, 0]:.3f}..{h[-1, 0]:.3f})")
+            i = int(np.searchsorted(h[:, 0], t))
+            if i >= len(h):
+                row = h[-1, 1:]
+            elif i == 0:
+                row = h[0, 1:]
+            else:
+                w = (t - h[i - 1, 0]) / (h[i, 0] - h[i - 1, 0])
+                row = h[i - 1, 1:] + w * (h[i, 1:] - h[i - 1, 1:])
+            x, y, z, yaw, pitch, roll = (float(v) for v in row)
+            return x, y, z, _wrap(yaw), pitch, roll
+
+    def true_velocity_now(self) -> tuple[float, float, float]:
+        with self._lock:
+            self._advance()
+            return self._body.vx, self._body.vy, self._body.vz
+
+    # -- internals ------------------------------------------------------------------------------
+
+    def _require_connected(self, what: str) -> None:
+        if not self._connected:
+            raise DroneError(f"{what}: not connected (call connect() first)")
+
+    def _enqueue(self, cmd: tuple) -> None:
+        latency = self.faults.command_latency_s + self._rng_cmd.uniform(0.0, self.settings.latency_jitter_s)
+        t_apply = max(self.clock.now() + latency, self._last_apply)  # UDP from one socket keeps order
+        self._last_apply = t_apply
+        self._queue.append((t_apply, cmd))
+
+    def _wait_for(self, done, failed: set[str], timeout_s: float, what: str) -> None:
+        """Block (on the clock) until `done()`, like djitellopy's blocking takeoff/land."""
+        t_end = self.clock.now() + timeout_s
+        while True:
+            with self._lock:
+                self._advance()
+                if done():
+                    return
+                if self._mode in failed and not self._queue:
+                    raise DroneError(f"{what} failed: the drone is {self._mode} (battery {self.battery:.0f} %)")
+            if self.clock.now() > t_end:
+                raise DroneError(f"{what} timed out after {timeout_s:.0f} s (drone is {self._mode})")
+            self.clock.sleep(0.05)
+
+    def _apply(self, cmd: tuple) -> None:
+        kind = cmd[0]
+        self._last_cmd_t = self._t
+        if kind == "rc":
+            self._rc = cmd[1]
+        elif kind == "takeoff" and self._mode == LANDED:
+            self._mode, self._mode_until, self._rc = SPINUP, self._t + self.settings.spinup_s, (0, 0, 0, 0)
+            self._baro_drift = 0.0
+        elif kind == "land" and self._mode in (SPINUP, TAKEOFF, FLYING):
+            self._mode = LANDING
+        elif kind == "emergency" and self._mode in MOTORS_ON:
+            self._mode = FALLING if self._body.z > 0 else LANDED
+
+    def _advance(self) -> None:
+        dt = self.settings.physics_dt
+        now = self.clock.now()
+        while self._t + dt <= now + 1e-12:
+            self._t += dt
+            while self._queue and self._queue[0][0] <= self._t:
+                self._apply(self._queue.popleft()[1])
+            self._step(dt)
+            self._record()
+            if self._t >= self._next_state_t - 1e-9:
+                self._sample_state()
+
+    def _wind(self, dt: float) -> list[float]:
+        s, w = self.settings, self._body.wind
+        if self._noise_i >= len(self._noise):
+            self._noise, self._noise_i = self._rng_wind.standard_normal((1024, 3)).tolist(), 0
+        n = self._noise[self._noise_i]
+        self._noise_i += 1
+        k = math.exp(-dt / s.wind_tau_s)
+        spread = math.sqrt(1.0 - k * k)
+        for i, std in enumerate((s.wind_accel_std, s.wind_accel_std, s.wind_accel_std / 4)):
+            w[i] = k * w[i] + spread * std * n[i]
+        f = self.faults.wind_scale
+        return [f * w[0], f * w[1], f * w[2]]
+
+    def _step(self, dt: float) -> None:
+        s, p, b = self.settings, self.profile, self._body
+        wind = self._wind(dt)  # drawn every step so the wind does not depend on the flight
+        self._drain(dt)
+        if self._mode == LANDED:
+            b.vx = b.vy = b.vz = b.yaw_rate = b.pitch = b.roll = 0.0
+            return
+        if self._mode == FALLING:
+            b.vx = b.vy = b.yaw_rate = 0.0
+            b.vz -= G * dt
+            b.z += b.vz * dt
+            if b.z <= 0.0:
+                b.z, b.vz, self._mode = 0.0, 0.0, LANDED
+            return
+        if self._t - self._last_cmd_t > AUTO_LAND_S and self._mode == FLYING:
+            self._mode = LANDING
+        if self.battery <= s.low_battery_land and self._mode in (TAKEOFF, FLYING):
+            self._mode = LANDING
+        if self._mode == SPINUP:
+            if self._t >= self._mode_until:
+                self._mode = TAKEOFF
+            return
+
+        # Body forward in the room is (cos yaw, -sin yaw), body right is (-sin yaw, -cos yaw).
+        h = math.radians(b.yaw)
+        ch, sh = math.cos(h), math.sin(h)
+        cvx = cvy = cvz = 0.0
+        yaw_cmd = 0.0
+        if self._mode == FLYING:
+            lr, fb, ud, yaw = self._rc
+            vf, vr = fb / 100 * p.max_horizontal_speed, lr / 100 * p.max_horizontal_speed
+            cvx, cvy = vf * ch - vr * sh, -vf * sh - vr * ch
+            cvz = ud / 100 * p.max_vertical_speed
+            yaw_cmd = yaw / 100 * p.max_yaw_rate
+        elif self._mode == TAKEOFF:
+            cvz = max(-s.takeoff_climb_speed, min(s.takeoff_climb_speed, 2.0 * (p.takeoff_height - b.z)))
+            if abs(p.takeoff_height - b.z) < 0.02 and abs(b.vz) < 0.05:
+                self._mode = FLYING
+        elif self._mode == LANDING:
+            cvz = -s.land_speed
+
+        ax, ay = (cvx - b.vx) / s.horizontal_tau_s, (cvy - b.vy) / s.horizontal_tau_s
+        an = math.hypot(ax, ay)
+        if an > s.max_horizontal_accel:
+            ax, ay = ax * s.max_horizontal_accel / an, ay * s.max_horizontal_accel / an
+        az = max(-s.max_vertical_accel, min(s.max_vertical_accel, (cvz - b.vz) / s.vertical_tau_s))
+        # The tilt shows the acceleration the drone itself produces, not the wind's.
+        b.pitch = -math.degrees(math.atan2(ax * ch - ay * sh, G))
+        b.roll = math.degrees(math.atan2(-ax * sh - ay * ch, G))
+        b.vx += (ax + wind[0]) * dt
+        b.vy += (ay + wind[1]) * dt
+        b.vz += (az + wind[2]) * dt
+        vn = math.hypot(b.vx, b.vy)
+        if vn > p.max_horizontal_speed:
+            b.vx, b.vy = b.vx * p.max_horizontal_speed / vn, b.vy * p.max_horizontal_speed / vn
+        b.vz = max(-p.max_vertical_speed, min(p.max_vertical_speed, b.vz))
+        b.yaw_rate += (yaw_cmd - b.yaw_rate) / s.yaw_tau_s * dt
+        b.yaw += b.yaw_rate * dt
+        b.x += b.vx * dt
+        b.y += b.vy * dt
+        b.z += b.vz * dt
+        self._limit_position()
+
+    def _limit_position(self) -> None:
+        b, room = self._body, self.grid.room
+        if self._mode == FLYING and b.z < self.settings.min_height:
+            b.z, b.vz = self.settings.min_height, max(b.vz, 0.0)
+        if b.z > self._max_height:
+            b.z, b.vz = self._max_height, min(b.vz, 0.0)
+        if b.z <= 0.0:
+            b.z = 0.0
+            if self._mode == LANDING:
+                self._mode = LANDED
+        for axis, size in (("x", room.size[0]), ("y", room.size[1])):  # a wall stops it
+            v = getattr(b, axis)
+            if not 0.05 <= v <= size - 0.05:
+                setattr(b, axis, min(max(v, 0.05), size - 0.05))
+                setattr(b, "v" + axis, 0.0)
+
+    def _drain(self, dt: float) -> None:
+        s, p, b = self.settings, self.profile, self._body
+        if self._mode in MOTORS_ON:
+            moving = math.hypot(b.vx, b.vy) / p.max_horizontal_speed
+            climbing = max(b.vz, 0.0) / p.max_vertical_speed
+            rate = 100.0 / p.hover_endurance_s * (1.0 + s.move_drain_gain * moving + 0.2 * climbing)
+        else:
+            rate = s.standby_drain_per_s
+        self.battery = max(0.0, self.battery - rate * self.faults.battery_drain_factor * dt)
+
+    def _record(self) -> None:
+        if self._hist_n == len(self._hist):  # keep the newest `history_s`, drop the rest in one copy
+            keep = self._hist_cap
+            self._hist[:keep] = self._hist[self._hist_n - keep: self._hist_n]
+            self._hist_n = keep
+        b = self._body
+        self._hist[self._hist_n] = (self._t, b.x, b.y, b.z, b.yaw, b.pitch, b.roll)
+        self._hist_n += 1
+
+    def _sample_state(self) -> None:
+        s, b, rng = self.settings, self._body, self._rng_sensor
+        self._next_state_t = self._t + 1.0 / s.state_rate_hz
+        tilt = math.cos(math.radians(b.pitch)) * math.cos(math.radians(b.roll))
+        distance = b.z / max(tilt, 0.1)
+        dropout = rng.random() < self.faults.tof_dropout_rate
+        tof = max(10, int(round(distance * 100 + rng.normal(0.0, s.tof_noise_cm))))
+        if dropout or distance > s.tof_max_m:
+            tof = TOF_OUT_OF_RANGE
+        flying = self._mode in MOTORS_ON
+        if flying:
+            self._baro_drift += rng.normal(0.0, s.baro_drift_cm_per_sqrt_s * math.sqrt(1.0 / s.state_rate_hz))
+        step = s.height_step_cm
+        height = int(round((b.z * 100 + self._baro_drift) / step) * step) if flying else 0
+        h = math.radians(b.yaw)
+        fwd = b.vx * math.cos(h) - b.vy * math.sin(h)
+        right = -b.vx * math.sin(h) - b.vy * math.cos(h)
+        if self.faults.stale_state and self._state is not None:
+            return
+        self._state = DroneState(
+            time=self._t, battery=int(round(self.battery)), tof_cm=tof, height_cm=height,
+            pitch=float(round(b.pitch)), roll=float(round(b.roll)), yaw=float(round(_wrap(b.yaw - self._yaw0))),
+            vgx=float(round(fwd * 100)), vgy=float(round(right * 100)), vgz=float(round(b.vz * 100)), flying=flying,
+        )
+
+    def _get_camera(self) -> Any:
+        if self._camera is None:
+            from collector.sim.camera import FloorCamera  # lazy: the camera needs OpenCV and a floor
+
+            self._camera = FloorCamera(self.grid.aruco, self.profile.intrinsics(), self.seed)
+        return self._camera
+
+
+def _wrap(deg: float) -> float:
+    """Degrees into [-180, 180)."""
+    return (deg + 180.0) % 360.0 - 180.0
