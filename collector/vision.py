@@ -182,7 +182,6 @@ class MarkerDetector:
         r_body = r_room_to_cam.T @ CAMERA_TO_BODY.T
         return cam - r_body @ self.camera_offset, r_body
 
-
     def _with_attitude(self, rvec: np.ndarray, tvec: np.ndarray, obj: np.ndarray, img: np.ndarray,
                        attitude: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         """Keep the solved yaw, take pitch/roll from the IMU, re-solve the camera position (linear)."""
