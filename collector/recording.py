@@ -49,7 +49,7 @@ COLUMNS: dict[str, pa.DataType] = {
     "rssi": pa.int16(), "noise_floor": pa.int16(), "agc_gain": pa.int16(), "fft_gain": pa.int16(),
     "channel": pa.int16(), "secondary_channel": pa.int8(), "cwb": pa.int8(), "first_word_invalid": pa.bool_(),
     "rate": pa.int16(), "sig_mode": pa.int8(), "mcs": pa.int8(), "mac": pa.string(), "fmt": pa.string(),
-    "compensated": pa.bool_(), "raw": pa.list_(pa.int8()),
+    "compensated": pa.bool_(), "raw": pa.binary(),
     "pose_x": pa.float64(), "pose_y": pa.float64(), "pose_z": pa.float64(), "pose_yaw": pa.float64(),
     "pose_valid": pa.bool_(), "in_tolerance": pa.bool_(),
     "true_x": pa.float64(), "true_y": pa.float64(), "true_z": pa.float64(), "attempt": pa.int16(),
@@ -121,8 +121,9 @@ def decode_lltf(values: np.ndarray, offsets: np.ndarray, secondary: np.ndarray, 
         bad = int(lengths[kind < 0][0])
         raise ValueError(f"raw CSI of {bad} bytes: expected {2 * N_LLTF} (LLTF only) or a full buffer (>= 128)")
     imag_at = offsets[:-1, None] + _BYTE_TABLES[kind]
-    v = np.asarray(values, dtype=np.int8)
-    out = (v[imag_at + 1] + 1j * v[imag_at]).astype(np.complex64)
+    v = np.asarray(values).view(np.int8)
+    out = np.empty(imag_at.shape, np.complex64)
+    out.real, out.imag = v[imag_at + 1], v[imag_at]
     out[np.asarray(first_word_invalid, bool) & (np.asarray(secondary) == 0), _PLUS_ONE] = np.nan
     return out
 
@@ -425,7 +426,7 @@ def _capture_table(path: Path, t: Target, frames: list[CsiFrame], labels: dict, 
         raise RecordingError(path, f"frames[{i}].raw", "length must be 104 (LLTF) or a full buffer >= 128",
                              raws[i].size)
     values = np.concatenate(raws) if raws else np.empty(0, np.int8)
-    cols["raw"] = pa.ListArray.from_arrays(pa.array(offsets), pa.array(values, pa.int8()))
+    cols["raw"] = pa.Array.from_buffers(pa.binary(), n, [None, pa.py_buffer(offsets), pa.py_buffer(values)])
     for key in labels:
         if key not in LABEL_FIELDS:
             raise RecordingError(path, f"labels.{key}", f"unknown label (allowed: {', '.join(LABEL_FIELDS)})")
@@ -539,12 +540,18 @@ def _to_frames(table: pa.Table, order: str, run: int, source: Path) -> Frames:
         a = col.to_numpy()
         return a if dtype in (None, float) else a.astype(dtype)
 
-    raw = table.column("raw").combine_chunks()
-    try:
-        csi = decode_lltf(raw.values.to_numpy(), raw.offsets.to_numpy(), num("secondary_channel"),
-                          num("first_word_invalid"), order)
-    except ValueError as e:
-        raise RecordingError(source, "raw", str(e)) from None
+    secondary, fwi, parts, start = num("secondary_channel"), num("first_word_invalid", bool, False), [], 0
+    for chunk in table.column("raw").chunks:  # per chunk: binary offsets are int32, a whole dataset may not fit
+        _, off_buf, data_buf = chunk.buffers()
+        offsets = np.frombuffer(off_buf, np.int32)[chunk.offset:chunk.offset + len(chunk) + 1]
+        data = np.frombuffer(data_buf, np.int8) if data_buf is not None else np.empty(0, np.int8)
+        try:
+            parts.append(decode_lltf(data, offsets, secondary[start:start + len(chunk)], fwi[start:start + len(chunk)],
+                                     order))
+        except ValueError as e:
+            raise RecordingError(source, "raw", str(e)) from None
+        start += len(chunk)
+    csi = np.concatenate(parts) if parts else np.empty((0, N_LLTF), np.complex64)
     xyz = lambda prefix: np.stack([num(f"{prefix}{a}", float) for a in "xyz"], axis=1).reshape(-1, 3)  # noqa: E731
     return Frames(
         run=np.full(table.num_rows, run, dtype=np.int32), session=num("session"), point_id=num("point_id"),
@@ -552,7 +559,7 @@ def _to_frames(table: pa.Table, order: str, run: int, source: Path) -> Frames:
         target=xyz("target_"), sensor_id=num("sensor_id"), seq=num("seq"), host_time=num("host_time"),
         timestamp=num("timestamp"), rssi=num("rssi"), noise_floor=num("noise_floor"),
         agc_gain=num("agc_gain", float), fft_gain=num("fft_gain", float), channel=num("channel"),
-        first_word_invalid=num("first_word_invalid", bool, False), compensated=num("compensated", bool, False),
+        first_word_invalid=fwi, compensated=num("compensated", bool, False),
         csi=csi, pose=xyz("pose_"), pose_yaw=num("pose_yaw", float), pose_valid=num("pose_valid", bool, False),
         in_tolerance=num("in_tolerance", bool, False), truth=xyz("true_"), attempt=num("attempt"),
     )
