@@ -330,19 +330,22 @@ class RunWriter:
         run_dir = Path(run_dir)
         meta, grid = _read_meta(run_dir)
         problems = []
-        for tmp in [*run_dir.glob(f".*{TMP_SUFFIX}"), *(run_dir / CAPTURES).glob(f".*{TMP_SUFFIX}")]:
-            tmp.unlink(missing_ok=True)
-            log.info("removed leftover temporary file %s", tmp)
-        done = []
-        for pid in meta["progress"]["done"]:
-            path = capture_path(run_dir, pid)
-            why = "missing" if not path.exists() else _check_capture_file(path)
-            if why is None:
-                done.append(pid)
-                continue
-            problems.append(f"{path}: listed as done but {why}; point {pid} re-queued")
-            if path.exists():
-                os.replace(path, path.with_name(path.name + CORRUPT_SUFFIX))
+        done, path = [], run_dir
+        try:
+            for path in [*run_dir.glob(f".*{TMP_SUFFIX}"), *(run_dir / CAPTURES).glob(f".*{TMP_SUFFIX}")]:
+                path.unlink(missing_ok=True)
+                log.info("removed leftover temporary file %s", path)
+            for pid in meta["progress"]["done"]:
+                path = capture_path(run_dir, pid)
+                why = "missing" if not path.exists() else _check_capture_file(path)
+                if why is None:
+                    done.append(pid)
+                    continue
+                problems.append(f"{path}: listed as done but {why}; point {pid} re-queued")
+                if path.exists():
+                    os.replace(path, path.with_name(path.name + CORRUPT_SUFFIX))
+        except OSError as e:
+            raise RecordingWriteError(path, e) from e
         for p in problems:
             log.warning(p)
         meta["progress"]["done"] = done
