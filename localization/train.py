@@ -1,0 +1,329 @@
+"""Training loop, presets and checkpoints for SiS and the single-task baseline (REFERENCE sections 1, 8, 10).
+
+Kinds: "sis-<backbone>" and "single-task-<backbone>", backbone in {mobilenet, resnet, inception}.
+
+How the SiS multi-task training is realised (the single-task baseline gets none of it):
+    * sensor-subset tasks (ModDrop): each row, with probability `moddrop_prob`, is shown only a random non-empty
+      subset of its present sensors (a Bernoulli(1/2) draw per sensor; an empty draw keeps one present sensor at
+      random), so one model serves any sensor subset at inference.
+    * training-set-size tasks: every training row gets a fixed random rank u_i in [0, 1); each batch draws a share
+      q from `share_levels` and trains only on its rows with u_i < q. The subsets are nested (25 % within 50 %
+      within ...), so the same weights are fitted on the 25 % set, the 50 % set, ... jointly, and rows in the small
+      shares are seen more often (expected weight P(q > u_i)). Set share_levels=(1.0,) to switch it off.
+    * sample weights v and the sensor L1 penalty: see localization.models.sis.
+
+The validation split always comes from the caller's training data; the best epoch is chosen on it (val RMSE)
+and early stopping watches it. The test set never enters this module.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from localization.models.backbones import BACKBONES
+from localization.models.sis import SingleTaskModel, SisModel, sis_loss
+
+CHECKPOINT_FORMAT = "ciuav-localization-checkpoint"
+CHECKPOINT_VERSION = 1
+SCHEDULES = ("none", "onecycle", "cosine")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file is unreadable, truncated, or does not match the model it claims to hold."""
+
+
+@dataclass
+class TrainConfig:
+    """Training settings; the defaults are the `fast` preset (minutes on 2 cores)."""
+
+    epochs: int = 60
+    batch_size: int = 256
+    lr: float = 3e-3
+    schedule: str = "onecycle"
+    weight_decay: float = 1e-4
+    patience: int | None = 12
+    lambda_s: float = 0.01
+    lambda_v: float = 0.1
+    tau: float = 1.0
+    per_sensor_weight: float = 1.0
+    moddrop_prob: float = 0.5
+    share_levels: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
+    f_h: int = 128
+    hidden: int = 128
+    seed: int = 0
+    progress: bool = True
+    eval_batch_size: int = 4096
+
+    @classmethod
+    def paper(cls, **overrides) -> TrainConfig:
+        """The paper's settings: Adam 1e-4, batch 32, 400 epochs, constant LR, no early stopping."""
+        base = {"epochs": 400, "batch_size": 32, "lr": 1e-4, "schedule": "none", "weight_decay": 0.0, "patience": None}
+        return cls(**{**base, **overrides})
+
+    @classmethod
+    def fast(cls, **overrides) -> TrainConfig:
+        return cls(**overrides)
+
+    def __post_init__(self) -> None:
+        self.share_levels = tuple(float(q) for q in self.share_levels)
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"TrainConfig.schedule: {self.schedule!r} not in {SCHEDULES}")
+        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
+            raise ValueError(f"TrainConfig: epochs, batch_size, lr must be positive ({self.epochs}, "
+                             f"{self.batch_size}, {self.lr})")
+        if not self.share_levels or any(not 0 < q <= 1 for q in self.share_levels):
+            raise ValueError(f"TrainConfig.share_levels: each share must be in (0, 1], got {self.share_levels}")
+        if not 0 <= self.moddrop_prob <= 1:
+            raise ValueError(f"TrainConfig.moddrop_prob: must be in [0, 1], got {self.moddrop_prob}")
+
+
+def parse_kind(kind: str) -> tuple[str, str]:
+    """"sis-mobilenet" -> ("sis", "mobilenet"); "single-task-resnet" -> ("single-task", "resnet")."""
+    for family in ("sis", "single-task"):
+        prefix = family + "-"
+        if kind.startswith(prefix) and kind[len(prefix):] in BACKBONES:
+            return family, kind[len(prefix):]
+    raise ValueError(f"unknown model kind {kind!r}; expected sis-<b> or single-task-<b>, b in {BACKBONES}")
+
+
+def make_model(kind: str, n_sensors: int, f: int, f_h: int = 128, hidden: int = 128) -> SisModel | SingleTaskModel:
+    family, backbone = parse_kind(kind)
+    cls = SisModel if family == "sis" else SingleTaskModel
+    return cls(backbone=backbone, n_sensors=n_sensors, f=f, f_h=f_h, hidden=hidden)
+
+
+@dataclass
+class Trained:
+    """A trained model with its provenance; predictions are in metres."""
+
+    kind: str
+    model: SisModel | SingleTaskModel
+    config: TrainConfig
+    history: list[dict] = field(default_factory=list)
+    best_epoch: int = 0
+    wall_time_s: float = 0.0
+    n_train: int = 0
+
+    def _batches(self, X: np.ndarray, mask: np.ndarray):
+        X, mask = _check_inputs(X, mask, None, "X", self.model.n_sensors, self.model.f)
+        self.model.eval()
+        step = self.config.eval_batch_size
+        with torch.no_grad():
+            for start in range(0, len(X), step):
+                yield self.model(torch.from_numpy(X[start:start + step]), torch.from_numpy(mask[start:start + step]))
+
+    def predict(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Fused positions (N, 3) for any non-empty sensor subset given by mask."""
+        out = [fused.numpy() for fused, _ in self._batches(X, mask)]
+        return np.concatenate(out) if out else np.zeros((0, 3), np.float32)
+
+    def predict_per_sensor(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """SiS per-sensor positions (N, S, 3) (rows of absent sensors are meaningless)."""
+        if not isinstance(self.model, SisModel):
+            raise ValueError(f"{self.kind}: the single-task baseline has no per-sensor predictions")
+        return np.concatenate([per.numpy() for _, per in self._batches(X, mask)])
+
+    def sensor_weights(self) -> np.ndarray | None:
+        """Learned sensor importance w_s (S,) for SiS, None for the single-task baseline."""
+        if not isinstance(self.model, SisModel):
+            return None
+        return self.model.sensor_weights().detach().numpy().copy()
+
+
+def _check_inputs(X, mask, y, name: str, n_sensors: int | None = None, f: int | None = None):
+    X = np.ascontiguousarray(X, dtype=np.float32)
+    mask = np.ascontiguousarray(mask, dtype=bool)
+    if X.ndim != 3 or (n_sensors is not None and X.shape[1:] != (n_sensors, f)):
+        raise ValueError(f"{name}: expected (N, S, f){'' if f is None else f' = (N, {n_sensors}, {f})'}, "
+                         f"got {X.shape}")
+    if mask.shape != X.shape[:2]:
+        raise ValueError(f"{name} mask: expected {X.shape[:2]}, got {mask.shape}")
+    if len(X) and not mask.any(axis=1).all():
+        raise ValueError(f"{name} mask: row {int(np.argmin(mask.any(axis=1)))} has no sensor present")
+    if not np.isfinite(X[mask]).all():
+        raise ValueError(f"{name}: non-finite amplitudes in present sensors")
+    X = np.where(mask[..., None], X, 0.0).astype(np.float32)
+    if y is None:
+        return X, mask
+    y = np.ascontiguousarray(y, dtype=np.float32)
+    if y.shape != (len(X), 3) or not np.isfinite(y).all():
+        raise ValueError(f"{name} labels: expected finite ({len(X)}, 3), got {y.shape}")
+    return X, mask, y
+
+
+def _normalisation(X: np.ndarray, mask: np.ndarray, y: np.ndarray):
+    """Per-sensor, per-subcarrier mean/std over the rows where that sensor is present."""
+    m = mask[..., None].astype(np.float64)
+    count = m.sum(axis=0)
+    mean = (X * m).sum(axis=0) / np.maximum(count, 1)
+    var = (((X - mean) ** 2) * m).sum(axis=0) / np.maximum(count, 1)
+    std = np.where(count > 1, np.sqrt(var), 1.0)
+    return mean, std, y.mean(axis=0), np.maximum(y.std(axis=0), 1e-3)
+
+
+def moddrop(mask: np.ndarray, rng: np.random.Generator, prob: float) -> np.ndarray:
+    """Hide a random non-empty subset of the present sensors in a `prob` share of rows (never all of them)."""
+    out = mask.copy()
+    rows = np.flatnonzero(rng.random(len(mask)) < prob)
+    if len(rows) == 0:
+        return out
+    keep = mask[rows] & (rng.random(mask[rows].shape) < 0.5)
+    empty = ~keep.any(axis=1)
+    for r in np.flatnonzero(empty):  # fall back to one present sensor chosen at random
+        keep[r, rng.choice(np.flatnonzero(mask[rows[r]]))] = True
+    out[rows] = keep
+    return out
+
+
+def _param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
+    """Decay conv/linear weights only: not biases, norms, sensor weights/embeddings or the null feature."""
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        (decay if p.ndim > 1 and "embedding" not in name else no_decay).append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+def _scheduler(optimizer, config: TrainConfig, total_steps: int):
+    if config.schedule == "onecycle":
+        return torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=config.lr, total_steps=total_steps)
+    if config.schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=total_steps)
+    return None
+
+
+def _val_errors(trained: Trained, X_val, mask_val, y_val) -> tuple[float, float]:
+    e = np.linalg.norm(trained.predict(X_val, mask_val) - y_val, axis=1)
+    return float(np.sqrt(np.mean(e**2))), float(np.mean(e))
+
+
+def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConfig | None = None) -> Trained:
+    """Train `kind` on (X, mask, y); choose the best epoch on the caller's validation split (from training data)."""
+    config = config or TrainConfig()
+    family, _ = parse_kind(kind)
+    X, mask, y = _check_inputs(X, mask, y, "train")
+    X_val, mask_val, y_val = _check_inputs(X_val, mask_val, y_val, "validation", X.shape[1], X.shape[2])
+    if len(X) == 0 or len(X_val) == 0:
+        raise ValueError(f"train_model: empty split (train {len(X)}, validation {len(X_val)})")
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    model = make_model(kind, X.shape[1], X.shape[2], config.f_h, config.hidden)
+    model.set_normalisation(*_normalisation(X, mask, y))
+    is_sis = family == "sis"
+    trained = Trained(kind=kind, model=model, config=config, n_train=len(X))
+
+    optimizer = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr)
+    steps_per_epoch = math.ceil(len(X) / config.batch_size)
+    scheduler = _scheduler(optimizer, config, steps_per_epoch * config.epochs)
+    share_rank = rng.random(len(X))
+    X_t, y_t = torch.from_numpy(X), torch.from_numpy(y)
+
+    best_rmse, best_state, stale = math.inf, copy.deepcopy(model.state_dict()), 0
+    start = time.perf_counter()
+    bar = tqdm(range(config.epochs), desc=kind, disable=not config.progress, leave=False)
+    for epoch in bar:
+        model.train()
+        order, total, rows = rng.permutation(len(X)), 0.0, 0
+        for b in range(steps_per_epoch):
+            idx = order[b * config.batch_size:(b + 1) * config.batch_size]
+            batch_mask = mask[idx]
+            if is_sis:
+                in_share = idx[share_rank[idx] < rng.choice(config.share_levels)]
+                idx = in_share if len(in_share) > 1 else idx
+                batch_mask = moddrop(mask[idx], rng, config.moddrop_prob)
+            if len(idx) < 2:  # BatchNorm needs two rows; a lone trailing row is simply skipped
+                continue
+            xb, mb, yb = X_t[idx], torch.from_numpy(batch_mask), y_t[idx]
+            if is_sis:
+                fused, per_sensor = model(xb, mb)
+                loss, _ = sis_loss(fused, per_sensor, yb, mb, model.sensor_weights(), config.lambda_s,
+                                   config.lambda_v, config.per_sensor_weight, config.tau)
+            else:
+                loss = ((model(xb, mb)[0] - yb) ** 2).sum(dim=1).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            if scheduler is not None:
+                scheduler.step()
+            total, rows = total + loss.item() * len(idx), rows + len(idx)
+        val_rmse, val_mean = _val_errors(trained, X_val, mask_val, y_val)
+        weights = trained.sensor_weights()
+        trained.history.append({
+            "epoch": epoch, "train_loss": total / max(rows, 1), "val_rmse_m": val_rmse, "val_mean_error_m": val_mean,
+            "lr": optimizer.param_groups[0]["lr"], "seconds": time.perf_counter() - start,
+            "sensor_weights": None if weights is None else [float(w) for w in weights],
+        })
+        bar.set_postfix(loss=f"{total / max(rows, 1):.4f}", val_rmse=f"{val_rmse:.3f}")
+        if val_rmse < best_rmse:
+            best_rmse, best_state, stale, trained.best_epoch = val_rmse, copy.deepcopy(model.state_dict()), 0, epoch
+        else:
+            stale += 1
+            if config.patience is not None and stale >= config.patience:
+                break
+    bar.close()
+    model.load_state_dict(best_state)
+    model.eval()
+    trained.wall_time_s = time.perf_counter() - start
+    return trained
+
+
+def save_checkpoint(trained: Trained, path: str | os.PathLike) -> Path:
+    """Write state dict + settings (plain types) with torch.save, atomically (temp file, then rename)."""
+    path = Path(path)
+    payload = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "kind": trained.kind,
+        "model_settings": dict(trained.model.settings), "config": dataclasses.asdict(trained.config),
+        "state_dict": trained.model.state_dict(), "history": trained.history, "best_epoch": trained.best_epoch,
+        "wall_time_s": trained.wall_time_s, "n_train": trained.n_train,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save(payload, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike) -> Trained:
+    """Load a checkpoint written by save_checkpoint; any defect raises CheckpointError naming the file."""
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for truncated/garbage files
+        raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: version {payload.get('version')!r}, this code reads {CHECKPOINT_VERSION}")
+    try:
+        kind = payload["kind"]
+        settings = payload["model_settings"]
+        parse_kind(kind)
+        model = make_model(kind, settings["n_sensors"], settings["f"], settings["f_h"], settings["hidden"])
+        if settings.get("backbone") != parse_kind(kind)[1]:
+            raise ValueError(f"model_settings backbone {settings.get('backbone')!r} does not match kind {kind!r}")
+        model.load_state_dict(payload["state_dict"], strict=True)
+        config = TrainConfig(**payload["config"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: mismatched checkpoint ({type(exc).__name__}: {exc})") from exc
+    model.eval()
+    return Trained(kind=kind, model=model, config=config, history=list(payload.get("history", [])),
+                   best_epoch=int(payload.get("best_epoch", 0)), wall_time_s=float(payload.get("wall_time_s", 0.0)),
+                   n_train=int(payload.get("n_train", 0)))

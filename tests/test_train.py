@@ -1,0 +1,179 @@
+"""Training loop, ModDrop masking, sensor importance under L1, checkpoints (tiny models, a few epochs)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from localization.train import (
+    CheckpointError,
+    TrainConfig,
+    load_checkpoint,
+    moddrop,
+    parse_kind,
+    save_checkpoint,
+    train_model,
+)
+
+torch.set_num_threads(1)
+F = 12
+NOISE_SENSOR = 2
+
+
+def synthetic(n: int, seed: int, noise_sensor: int | None = NOISE_SENSOR):
+    """Amplitudes a smooth, invertible function of the position; one sensor may be pure noise."""
+    rng = np.random.default_rng(seed)
+    y = rng.uniform([0, 0, 0.6], [5, 5, 2.0], (n, 3)).astype(np.float32)
+    proj = np.random.default_rng(123).normal(size=(3, F, 3))
+    X = np.stack([10 + 3 * np.tanh(0.4 * (y - 2.5) @ proj[s].T) for s in range(3)], axis=1)
+    X += 0.02 * rng.normal(size=X.shape)
+    if noise_sensor is not None:
+        X[:, noise_sensor] = 10 + 3 * rng.normal(size=(n, F))
+    return X.astype(np.float32), np.ones((n, 3), bool), y
+
+
+TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience=None, progress=False)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic(256, 0), synthetic(96, 1)
+
+
+@pytest.fixture(scope="module")
+def trained_sis(data):
+    (X, m, y), (Xv, mv, yv) = data
+    return train_model("sis-resnet", X, m, y, Xv, mv, yv, TINY)
+
+
+def rmse(pred, y):
+    return float(np.sqrt(np.mean(np.sum((pred - y) ** 2, axis=1))))
+
+
+def test_sis_fits_training_set_far_better_than_the_mean(trained_sis, data):
+    (X, m, y), _ = data
+    baseline = rmse(np.broadcast_to(y.mean(axis=0), y.shape), y)
+    assert rmse(trained_sis.predict(X, m), y) < 0.35 * baseline
+    history = trained_sis.history
+    assert len(history) == TINY.epochs and history[-1]["train_loss"] < history[0]["train_loss"]
+    assert history[trained_sis.best_epoch]["val_rmse_m"] == min(h["val_rmse_m"] for h in history)
+    assert trained_sis.wall_time_s > 0 and trained_sis.n_train == 256
+
+
+def test_noise_sensor_loses_weight_and_weights_stay_well_posed(trained_sis):
+    w = trained_sis.sensor_weights()
+    assert np.isfinite(w).all() and (w > 0).all()
+    informative = [s for s in range(3) if s != NOISE_SENSOR]
+    assert w[NOISE_SENSOR] < 0.8 * w[informative].min()
+    assert w[NOISE_SENSOR] < 1.0
+
+
+def test_predicts_with_any_nonempty_subset(trained_sis, data):
+    _, (Xv, _, yv) = data
+    for bits in range(1, 8):
+        mask = np.tile([bool(bits >> s & 1) for s in range(3)], (len(Xv), 1))
+        pred = trained_sis.predict(Xv, mask)
+        assert pred.shape == (len(Xv), 3) and np.isfinite(pred).all()
+    per = trained_sis.predict_per_sensor(Xv, np.ones((len(Xv), 3), bool))
+    assert per.shape == (len(Xv), 3, 3)
+    with pytest.raises(ValueError, match="no sensor"):
+        trained_sis.predict(Xv, np.zeros((len(Xv), 3), bool))
+
+
+def test_moddrop_keeps_at_least_one_present_sensor():
+    rng = np.random.default_rng(0)
+    mask = rng.random((2000, 3)) < 0.7
+    mask[~mask.any(axis=1), 0] = True
+    out = moddrop(mask, rng, prob=1.0)
+    assert out.any(axis=1).all()
+    assert not (out & ~mask).any()  # never switches on an absent sensor
+    assert (out.sum(axis=1) < mask.sum(axis=1)).mean() > 0.3  # it really drops sensors
+    assert (moddrop(mask, rng, prob=0.0) == mask).all()
+
+
+def test_checkpoint_round_trip_identical_predictions(trained_sis, data, tmp_path):
+    _, (Xv, mv, _) = data
+    path = save_checkpoint(trained_sis, tmp_path / "sub" / "sis.pt")
+    loaded = load_checkpoint(path)
+    assert loaded.kind == "sis-resnet" and loaded.best_epoch == trained_sis.best_epoch
+    assert loaded.config == trained_sis.config
+    np.testing.assert_array_equal(loaded.predict(Xv, mv), trained_sis.predict(Xv, mv))
+    np.testing.assert_array_equal(loaded.sensor_weights(), trained_sis.sensor_weights())
+    assert not list((tmp_path / "sub").glob("*.tmp"))  # atomic write leaves no temp file
+
+
+def test_corrupt_truncated_and_mismatched_checkpoints(trained_sis, tmp_path):
+    good = save_checkpoint(trained_sis, tmp_path / "good.pt")
+    raw = good.read_bytes()
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(raw[: len(raw) // 2])
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint at all")
+    for bad in (truncated, garbage, tmp_path / "missing.pt"):
+        with pytest.raises(CheckpointError, match=bad.name):
+            load_checkpoint(bad)
+
+    payload = torch.load(good, weights_only=True)
+
+    def write_variant(name: str, **changes):
+        path = tmp_path / name
+        torch.save({**payload, **changes}, path)
+        return path
+
+    state = dict(payload["state_dict"])
+    wrong_shape = {**state, "raw_sensor_weight": torch.zeros(4)}
+    missing_key = {k: v for k, v in state.items() if k != "null_feature"}
+    cases = {
+        "shape.pt": {"state_dict": wrong_shape},
+        "keys.pt": {"state_dict": missing_key},
+        "kind.pt": {"kind": "sis-vgg"},
+        "other_kind.pt": {"kind": "single-task-resnet"},
+        "version.pt": {"version": 99},
+        "format.pt": {"format": "something-else"},
+        "config.pt": {"config": {**payload["config"], "bogus_field": 1}},
+    }
+    for name, change in cases.items():
+        with pytest.raises(CheckpointError, match=name):
+            load_checkpoint(write_variant(name, **change))
+
+
+def test_single_task_trains_and_round_trips(data, tmp_path):
+    (X, m, y), (Xv, mv, yv) = data
+    config = dataclasses.replace(TINY, epochs=4)
+    trained = train_model("single-task-mobilenet", X, m, y, Xv, mv, yv, config)
+    assert trained.sensor_weights() is None
+    pred = trained.predict(Xv, mv)
+    assert pred.shape == (len(Xv), 3)
+    loaded = load_checkpoint(save_checkpoint(trained, tmp_path / "st.pt"))
+    np.testing.assert_array_equal(loaded.predict(Xv, mv), pred)
+
+
+def test_early_stopping_and_seeded_reproducibility(data):
+    (X, m, y), (Xv, mv, yv) = data
+    config = dataclasses.replace(TINY, epochs=40, patience=1, lr=0.3, schedule="none")
+    a = train_model("sis-inception", X[:64], m[:64], y[:64], Xv, mv, yv, config)
+    assert len(a.history) < 40 and a.best_epoch == len(a.history) - 2
+    short = dataclasses.replace(TINY, epochs=2)
+    b1 = train_model("sis-mobilenet", X[:64], m[:64], y[:64], Xv, mv, yv, short)
+    b2 = train_model("sis-mobilenet", X[:64], m[:64], y[:64], Xv, mv, yv, short)
+    np.testing.assert_array_equal(b1.predict(Xv, mv), b2.predict(Xv, mv))
+
+
+def test_presets_and_bad_input():
+    paper = TrainConfig.paper()
+    assert (paper.lr, paper.batch_size, paper.epochs, paper.patience) == (1e-4, 32, 400, None)
+    fast = TrainConfig.fast()
+    assert fast.schedule in ("onecycle", "cosine") and fast.patience is not None and fast.batch_size > 32
+    assert parse_kind("single-task-inception") == ("single-task", "inception")
+    with pytest.raises(ValueError, match="sis-vgg"):
+        parse_kind("sis-vgg")
+    with pytest.raises(ValueError, match="schedule"):
+        TrainConfig(schedule="linear")
+    X, m, y = synthetic(8, 0)
+    with pytest.raises(ValueError, match="labels"):
+        train_model("sis-resnet", X, m, y[:, :2], X, m, y, TINY)
+    m_bad = m.copy()
+    m_bad[3] = False
+    with pytest.raises(ValueError, match="row 3"):
+        train_model("sis-resnet", X, m_bad, y, X, m, y, TINY)
