@@ -48,12 +48,12 @@ class CheckpointError(RuntimeError):
 class TrainConfig:
     """Training settings; the defaults are the `fast` preset (minutes on 2 cores)."""
 
-    epochs: int = 60
+    epochs: int = 30
     batch_size: int = 256
     lr: float = 3e-3
     schedule: str = "onecycle"
     weight_decay: float = 1e-4
-    patience: int | None = 12
+    patience: int | None = 6
     lambda_s: float = 0.01
     lambda_v: float = 0.1
     tau: float = 1.0
