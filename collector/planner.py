@@ -21,15 +21,20 @@ Hamiltonian path from the start is a spanning tree and detours only add time, so
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import networkx as nx
 import numpy as np
 from scipy.sparse.csgraph import minimum_spanning_tree
 
+from collector.control import ControlLimits
 from collector.grid import Box, Target, Vec3
+
+DEFAULT_LIMITS = ControlLimits()
 
 _EPS = 1e-9
 
@@ -50,6 +55,13 @@ class SpeedProfile:
                 raise ValueError(f"SpeedProfile.{name} must be a finite number > 0, got {v!r}")
         if not (isinstance(self.settle_s, (int, float)) and math.isfinite(self.settle_s) and self.settle_s >= 0):
             raise ValueError(f"SpeedProfile.settle_s must be a finite number >= 0, got {self.settle_s!r}")
+
+    @classmethod
+    def for_drone(cls, profile: Any, xy_rc: int = DEFAULT_LIMITS.xy_rc, z_rc: int = DEFAULT_LIMITS.z_rc,
+                  accel_mps2: float = 0.5, settle_s: float = 2.0) -> SpeedProfile:
+        """Cruise speeds the position controller flies a `DroneProfile` at (its rc limits x speed at rc 100)."""
+        return cls(profile.max_horizontal_speed * xy_rc / 100.0, profile.max_vertical_speed * z_rc / 100.0,
+                   accel_mps2, settle_s)
 
     def flight_time(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Flight time (no settle) between points a and b, (..., 3) arrays broadcast together."""
@@ -159,6 +171,44 @@ class _Router:
             out.append(pts[j])
             i = j
         return [tuple(round(float(c), 6) for c in p) for p in out]
+
+
+def as_speed_profile(profile: Any) -> SpeedProfile:
+    """A SpeedProfile as is; a `DroneProfile` (max_horizontal_speed, ...) via `SpeedProfile.for_drone`."""
+    if isinstance(profile, SpeedProfile):
+        return profile
+    if hasattr(profile, "max_horizontal_speed") and hasattr(profile, "max_vertical_speed"):
+        return SpeedProfile.for_drone(profile)
+    raise TypeError(f"planner: profile must be a SpeedProfile or a DroneProfile, got {profile!r}")
+
+
+@functools.lru_cache(maxsize=8)
+def _router(boxes: tuple[Box, ...], bounds: Box, profile: SpeedProfile, step: float, clearance: float) -> _Router:
+    return _Router(boxes, bounds, profile, step, clearance)
+
+
+def _default_bounds(boxes: tuple[Box, ...], pts: np.ndarray | None = None, grow: float = 0.5) -> Box:
+    corners = [np.array([b.min, b.max]) for b in boxes] + ([pts] if pts is not None else [])
+    allp = np.vstack(corners)
+    lo, hi = allp.min(0) - grow, allp.max(0) + grow
+    lo[2] = max(lo[2], 0.2)  # never route along the floor
+    return Box(tuple(float(v) for v in lo), tuple(float(v) for v in hi))
+
+
+def route_leg(a: Vec3, b: Vec3, keep_out: tuple[Box, ...] = (), profile: Any = None, bounds: Box | None = None,
+              lattice_m: float = 0.25, clearance_m: float = 0.15) -> list[Vec3]:
+    """Waypoints to fly from a to b (a itself left out, b last): [b] when the straight line is clear.
+
+    Pass the grid's geofence as `bounds` (the default, keep-out boxes grown by 1 m, is not a
+    fence). The routing lattice is cached, so calling this per leg in flight is cheap.
+    """
+    pa, pb = np.asarray(a, float), np.asarray(b, float)
+    keep_out = tuple(keep_out)
+    if not any(bool(_segments_hit_box(pa, pb, box, _pad(pa, pb, box, clearance_m))) for box in keep_out):
+        return [tuple(float(v) for v in b)]
+    prof = as_speed_profile(profile) if profile is not None else SpeedProfile()
+    router = _router(keep_out, bounds or _default_bounds(keep_out, grow=1.0), prof, lattice_m, clearance_m)
+    return [tuple(float(v) for v in p) for p in router.route(tuple(pa), tuple(pb))[1:]]
 
 
 def _apply_reversals(path: np.ndarray, i: np.ndarray, j: np.ndarray, delta: np.ndarray) -> bool:
@@ -315,15 +365,17 @@ class Tour:
         return "\n".join(lines)
 
 
-def plan_tour(targets: list[Target], start_xyz: Vec3, profile: SpeedProfile, keep_out: tuple[Box, ...] = (),
+def plan_tour(targets: list[Target], start_xyz: Vec3, profile: SpeedProfile | Any, keep_out: tuple[Box, ...] = (),
               seed: int = 0, bounds: Box | None = None, lattice_m: float = 0.25,
               clearance_m: float = 0.15) -> Tour:
     """Plan a short open tour over `targets` starting at `start_xyz` (also used on resume).
 
+    `profile`: a SpeedProfile, or a `DroneProfile` (flown at the controller's default rc limits).
     `bounds` limits the detour lattice (pass the grid's geofence); by default the box around all
-    points and keep-out boxes, grown by 0.5 m. `seed` only breaks ties between equal seeds.
+    points and keep-out boxes, grown by 0.5 m. `seed` only orders the seeds (ties between equal tours).
     """
     t0 = time.perf_counter()
+    profile = as_speed_profile(profile)
     start = tuple(float(v) for v in start_xyz)
     if len(start) != 3 or not all(math.isfinite(v) for v in start):
         raise ValueError(f"plan_tour: start_xyz must be 3 finite numbers, got {start_xyz!r}")
@@ -349,10 +401,8 @@ def plan_tour(targets: list[Target], start_xyz: Vec3, profile: SpeedProfile, kee
         for b in keep_out:
             hit = _segments_hit_box(pts[ii], pts[jj], b, _pad(pts[ii], pts[jj], b, clearance_m))
             crossing[ii[hit], jj[hit]] = crossing[jj[hit], ii[hit]] = True
-        if bounds is None:
-            allp = np.vstack([pts] + [np.array([b.min, b.max]) for b in keep_out])
-            bounds = Box(tuple(allp.min(0) - 0.5), tuple(allp.max(0) + 0.5))
-        router = _Router(tuple(keep_out), bounds, profile, lattice_m, clearance_m)
+        router = _router(tuple(keep_out), bounds or _default_bounds(tuple(keep_out), pts), profile, lattice_m,
+                         clearance_m)
 
     c_ext = np.zeros((n + 1, n + 1))
     c_ext[:n, :n] = c
@@ -360,7 +410,7 @@ def plan_tour(targets: list[Target], start_xyz: Vec3, profile: SpeedProfile, kee
              "serpentine by column": _serpentine(pts, "xy")}
     rng = np.random.default_rng(seed)
     routes: dict[tuple[int, int], list[Vec3]] = {}
-    best_name, best_path = "", None
+    best_name, best_path, notes = "", None, []
     for name in sorted(seeds, key=lambda _: rng.random()):
         path = _improve(seeds[name], c_ext)
         for _ in range(10 if router else 0):   # lazy detours: exact cost for used crossing legs, re-improve
@@ -373,6 +423,7 @@ def plan_tour(targets: list[Target], start_xyz: Vec3, profile: SpeedProfile, kee
                 routes[key] = router.route(tuple(pts[key[0]]), tuple(pts[key[1]]))
                 c_ext[u, v] = c_ext[v, u] = profile.path_time(routes[key]) + profile.settle_s
             path = _improve(path, c_ext)
+        notes.append(f"seed {name}: {_path_cost(seeds[name], c):.1f} s -> improved {_path_cost(path, c_ext):.1f} s")
         if best_path is None or _path_cost(path, c_ext) < _path_cost(best_path, c_ext) - _EPS:
             best_name, best_path = name, path
 
@@ -391,7 +442,8 @@ def plan_tour(targets: list[Target], start_xyz: Vec3, profile: SpeedProfile, kee
         leg_s.append(profile.path_time(way) + profile.settle_s)
     bound = _mst_cost(straight)
     order = [targets[int(i) - 1] for i in best_path[1:]]
-    return Tour(start, order, legs, leg_s, float(sum(leg_s)), bound, time.perf_counter() - t0, best_name, detours)
+    return Tour(start, order, legs, leg_s, float(sum(leg_s)), bound, time.perf_counter() - t0, best_name, detours,
+                notes)
 
 
 def _nx_greedy(c: np.ndarray) -> np.ndarray:

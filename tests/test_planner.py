@@ -5,8 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from collector.drone.base import TELLO
 from collector.grid import Box, Target, load_grid
-from collector.planner import SpeedProfile, _improve, plan_tour, split_by_battery
+from collector.planner import SpeedProfile, _improve, plan_tour, route_leg, split_by_battery
 
 GRIDS = Path(__file__).resolve().parents[1] / "grids"
 FENCE = Box((0.5, 0.5, 0.3), (6.5, 6.5, 2.2))
@@ -123,6 +124,21 @@ def test_targets_on_both_sides_of_a_wall_cross_it_once():
     assert [t.x for t in tour.order] == [2.0] * 4 + [4.0] * 4
     for leg in tour.legs:
         assert not any(_segment_enters(a, b, wall) for a, b in itertools.pairwise(leg))
+
+
+def test_route_leg_for_the_mission_and_drone_profiles():
+    wall = Box((2.5, 0.5, 0.0), (3.5, 6.5, 1.6))
+    assert route_leg((1.0, 1.0, 1.0), (2.0, 2.0, 1.2), (wall,)) == [(2.0, 2.0, 1.2)]
+    way = route_leg((2.0, 3.0, 1.0), (4.0, 3.0, 1.0), (wall,), TELLO, bounds=FENCE)
+    assert way[-1] == (4.0, 3.0, 1.0) and len(way) >= 2
+    assert not any(_segment_enters(a, b, wall) for a, b in itertools.pairwise([(2.0, 3.0, 1.0), *way]))
+    t0 = time.perf_counter()
+    assert route_leg((2.0, 2.0, 1.0), (4.0, 2.5, 1.2), (wall,), TELLO, bounds=FENCE)[-1] == (4.0, 2.5, 1.2)
+    assert time.perf_counter() - t0 < 0.5  # the lattice is cached between legs
+    # A DroneProfile is flown at the controller's default limits (rc 40 of 1.0 m/s horizontally).
+    assert SpeedProfile.for_drone(TELLO).horizontal_mps == pytest.approx(0.4)
+    tour = plan_tour(_targets([(3.0, 3.0, 1.0), (3.5, 3.0, 1.0)]), (3.0, 2.5, 1.0), TELLO)
+    assert [t.x for t in tour.order] == [3.0, 3.5]
 
 
 def test_bad_inputs_are_named():
