@@ -188,19 +188,27 @@ def _parse_one(line: str, fmt: str | None, sensor_id: int, host_time: float, opt
     )
 
 
-def parse_line(
+def try_parse_line(
     line: str | bytes, fmt: str | None = None, sensor_id: int = 0, host_time: float = 0.0,
     options: ParseOptions | None = None,
-) -> CsiFrame | None:
-    """One CSI line (or UDP datagram) -> CsiFrame; None when it is not a valid CSI line."""
+) -> CsiFrame | str:
+    """Like `parse_line`, but says why a line was skipped: a ParseStats field name ("not_csi", "garbage", ...)."""
     if fmt is not None:
         _check_format(fmt)
     if isinstance(line, bytes | bytearray | memoryview):
         try:
             line = bytes(line).decode("utf-8")
         except UnicodeDecodeError:
-            return None
-    result = _parse_one(line, fmt, sensor_id, host_time, options or ParseOptions())
+            return "non_utf8"
+    return _parse_one(line, fmt, sensor_id, host_time, options or ParseOptions())
+
+
+def parse_line(
+    line: str | bytes, fmt: str | None = None, sensor_id: int = 0, host_time: float = 0.0,
+    options: ParseOptions | None = None,
+) -> CsiFrame | None:
+    """One CSI line (or UDP datagram) -> CsiFrame; None when it is not a valid CSI line."""
+    result = try_parse_line(line, fmt, sensor_id, host_time, options)
     return None if isinstance(result, str) else result
 
 
