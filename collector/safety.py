@@ -38,7 +38,8 @@ class SafetyGuard:
 
     def __init__(self, geofence: Box, max_speed_mps: float, max_alt_m: float, profile: Any, *,
                  max_yaw_rc: int = 60, horizon_s: float = 0.5, buffer_m: float = 0.10, retreat_mps: float = 0.15,
-                 max_age_s: float = 0.5, jump_slack_m: float = 0.25, jump_confirm: int = 5, max_records: int = 1000):
+                 max_age_s: float = 0.5, jump_slack_m: float = 0.25, jump_speed_factor: float = 2.0,
+                 jump_confirm: int = 5, max_records: int = 1000):
         for name, v in (("max_speed_mps", max_speed_mps), ("max_alt_m", max_alt_m), ("horizon_s", horizon_s),
                         ("max_age_s", max_age_s)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -56,6 +57,7 @@ class SafetyGuard:
         self.max_yaw_rc = int(max_yaw_rc)
         self.horizon_s, self.buffer_m, self.retreat_mps = horizon_s, buffer_m, retreat_mps
         self.max_age_s, self.jump_slack_m, self.jump_confirm = max_age_s, jump_slack_m, jump_confirm
+        self.jump_speed_factor = jump_speed_factor  # x the drone's top speed: what an estimate may move
         self.counts: Counter[str] = Counter()
         self.violations: deque[Violation] = deque(maxlen=max_records)
         self.t = 0.0
@@ -104,7 +106,8 @@ class SafetyGuard:
             return None
         ref, t_ref = self._ref
         elapsed = max(t - t_ref, 0.0)
-        reach = 2.0 * max(self.profile.max_horizontal_speed, self.profile.max_vertical_speed) * elapsed
+        top = max(self.profile.max_horizontal_speed, self.profile.max_vertical_speed)
+        reach = self.jump_speed_factor * top * elapsed
         if math.dist(ref, p) <= reach + self.jump_slack_m:
             self._ref, self._candidate = (p, t), None
             return None

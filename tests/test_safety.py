@@ -113,18 +113,20 @@ def test_jumping_estimate_holds_until_the_new_place_is_confirmed():
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.booleans(), st.floats(-3, 3), st.floats(-3, 3)), min_size=2, max_size=30))
+@given(st.lists(st.tuples(st.booleans(), st.floats(-math.pi, math.pi), st.floats(0.05, 3.0)), min_size=2, max_size=30))
 def test_random_glitches_are_never_acted_on(steps):
     g = guard(jump_confirm=1000)
-    x, y, t = 3.0, 3.0, 0.0
+    x, y, t, t_good = 3.0, 3.0, 0.0, 0.0
     rc = RcCommand(5, 5, 0, 0)
     assert g.check(rc, Est(t, x, y, 1.0, 0.0), 0.1) == rc  # the first estimate is the reference
-    for glitch, dx, dy in steps:
+    for glitch, angle, extra in steps:
         t += 0.1
-        if glitch and math.hypot(dx, dy) > 0.5:  # far beyond 2 x max speed x 0.1 s + slack
-            assert g.check(rc, Est(t, x + dx, y + dy, 1.0, 0.0), 0.1) == RcCommand.hover()
+        if glitch:  # farther than the drone could have flown since the last good estimate
+            reach = g.jump_speed_factor * TELLO.max_horizontal_speed * (t - t_good) + g.jump_slack_m + extra
+            est = Est(t, x + reach * math.cos(angle), y + reach * math.sin(angle), 1.0, 0.0)
+            assert g.check(rc, est, 0.1) == RcCommand.hover()
         else:
-            x, y = x + 0.02, y + 0.01
+            x, y, t_good = x + 0.02, y + 0.01, t
             assert g.check(rc, Est(t, x, y, 1.0, 0.0), 0.1) == rc
 
 
