@@ -204,3 +204,15 @@ def test_import_esp_csi_errors(tmp_path):
     import_esp_csi([TOOL], (1, 1, 1), tmp_path / "r", session=0)
     with pytest.raises(ImporterError, match="the run is session 0, not 1"):
         import_esp_csi([TOOL], (1, 1, 1), tmp_path / "r", session=1)
+
+
+def test_import_esp_csi_recovers_from_a_crash_between_the_folder_renames(tmp_path):
+    out = tmp_path / "lab"
+    import_esp_csi([TOOL], (1.0, 1.0, 1.0), out, sensor=1)
+    staged = tmp_path / "lab.rebuild" / "lab"  # what _rebuild leaves when killed after `out.rename(old)`
+    staged.parent.mkdir()
+    out.rename(staged)
+    (tmp_path / "lab.old").mkdir()
+    import_esp_csi([TOOL], (1.0, 1.0, 1.0), out, sensor=2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lab"]
+    assert _counts(out) == {(1.0, 1.0, 1.0, 1): 60, (1.0, 1.0, 1.0, 2): 60}
