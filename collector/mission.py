@@ -1,0 +1,489 @@
+"""The collection state machine: fly every grid point, hold, capture CSI, save, go on.
+
+States and the transitions between them are explicit (`State`), and every transition is logged
+with its reason (terminal, Rerun text log, `meta.json` events). The mission sees hardware only
+through small interfaces (drone, sensor client, clock), so the simulator and the real Tello run
+exactly this code. Safety: every rc command passes the `SafetyGuard` (geofence, speed, altitude,
+valid estimate); any unhandled error lands the drone (emergency only if landing fails); Ctrl-C
+lands and saves.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from collector.control import PositionController, RcCommand, within_tolerance
+from collector.grid import Grid, Target
+from collector.labels import PoseTrack, label_frames
+from collector.planner import plan_tour, route_leg
+from collector.safety import SafetyGuard
+
+log = logging.getLogger("ciuav.mission")
+
+
+class State(enum.Enum):
+    PREFLIGHT = "preflight"
+    TAKEOFF = "takeoff"
+    NEXT = "next"
+    GOTO = "goto"
+    SETTLE = "settle"
+    CAPTURE = "capture"
+    RECOVER = "lost-marker recovery"
+    RETURN_LAND = "return and land"
+    BATTERY_SWAP = "battery swap"
+    DONE = "done"
+    ABORT = "abort"
+
+
+class MissionAborted(RuntimeError):
+    pass
+
+
+@dataclass
+class MissionSettings:
+    dt: float = 0.1  # control period (s); the Tello's state comes at 10 Hz
+    tol_xy: float = 0.05  # settle tolerance (m)
+    tol_z: float = 0.05
+    tol_yaw: float = 5.0  # deg
+    hold_s: float = 1.0  # in tolerance this long before capturing
+    settle_timeout_s: float = 20.0
+    waypoint_radius: float = 0.15  # intermediate waypoints count as reached within this
+    goto_timeout_s: float = 60.0
+    yaw_setpoint: float = 0.0
+    max_out_of_tolerance: float = 0.2  # re-capture a point when more of its frames were out of tolerance
+    max_recaptures: int = 2
+    min_sensor_share: float = 0.8  # a sensor delivering fewer frames is retried, then recorded missing
+    sensor_retries: int = 2
+    capture_timeout_factor: float = 2.0  # capture timeout = factor * frames / rate + 2 s
+    battery_reserve_pct: float = 15.0
+    min_takeoff_battery: int = 25
+    lost_hover_s: float = 1.0  # on losing the markers: hover this long, then climb to look wider
+    recover_timeout_s: float = 20.0
+    stale_state_s: float = 0.5  # state older than this: hover and count
+    stale_abort_s: float = 5.0
+    max_battery_swaps: int = 20
+
+
+@dataclass
+class MissionStats:
+    points_done: int = 0
+    frames: dict[int, int] = field(default_factory=dict)
+    lost: dict[int, int] = field(default_factory=dict)
+    recaptures: int = 0
+    missing: list[tuple[int, int]] = field(default_factory=list)  # (point_id, sensor_id)
+    battery_swaps: int = 0
+    recoveries: int = 0
+    flight_time_s: float = 0.0
+    capture_time_s: float = 0.0
+    tour_length_m: float = 0.0
+    tour_cost_s: float = 0.0
+    tour_lower_bound_s: float = 0.0
+    guard_interventions: int = 0
+    stale_states: int = 0
+    transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+class Mission:
+    """Runs one flight segment over the targets not yet done in `writer`."""
+
+    def __init__(self, grid: Grid, drone, sensors, writer, clock, estimator, *, flightlog=None,
+                 settings: MissionSettings | None = None, truth=None, swap_battery=None, progress=None,
+                 seed: int = 0):
+        self.grid, self.drone, self.sensors, self.writer, self.clock = grid, drone, sensors, writer, clock
+        self.estimator, self.flightlog = estimator, flightlog
+        self.s = settings or MissionSettings()
+        self.truth = truth  # callable t -> (x, y, z, yaw) in the simulator, else None
+        self.swap_battery = swap_battery  # callable that waits for a fresh battery
+        self.progress = progress  # callable(done, total, eta_s)
+        self.seed = seed
+        profile = drone.profile
+        self.controller = PositionController.for_profile(profile)
+        self.guard = SafetyGuard.for_profile(grid.geofence, profile)
+        self.stats = MissionStats()
+        self.state = State.PREFLIGHT
+        self.targets = grid.targets()
+        self.pad: tuple[float, float] | None = None  # where it took off: it lands there to swap batteries
+        self.pose = None
+        self.remaining: list[Target] = []
+        self.target: Target | None = None
+        self.waypoints: list[tuple[float, float, float]] = []
+        self._t_state = 0.0
+        self._last_frame_t = -math.inf
+        self._stale_since: float | None = None
+        self._capture_id = 0
+        self._resume_after_recover = State.NEXT
+        self._label_err_xy: list[np.ndarray] = []
+        self._label_err_z: list[np.ndarray] = []
+
+    # -- the loop --------------------------------------------------------------------------------
+
+    def run(self) -> MissionStats:
+        wall0 = time.perf_counter()
+        handlers = {
+            State.PREFLIGHT: self._preflight, State.TAKEOFF: self._takeoff, State.NEXT: self._next,
+            State.GOTO: self._goto, State.SETTLE: self._settle, State.CAPTURE: self._capture,
+            State.RECOVER: self._recover, State.RETURN_LAND: self._return_land,
+            State.BATTERY_SWAP: self._battery_swap,
+        }
+        done = self.writer.done_points()
+        self.remaining = [t for t in self.targets if t.point_id not in done]
+        if self.flightlog:
+            self.flightlog.log_setup(self.grid, self.targets, done)
+        self.writer.set_status("running")
+        try:
+            while self.state not in (State.DONE, State.ABORT):
+                handlers[self.state]()
+            self.writer.set_status("complete" if not self.remaining else "interrupted", stats=self.summary())
+        except KeyboardInterrupt:
+            self._transition(State.RETURN_LAND, "Ctrl-C: landing and saving")
+            self._land_safely()
+            self.writer.set_status("interrupted", stats=self.summary())
+            raise
+        except BaseException as e:
+            self._transition(State.ABORT, f"unhandled error: {type(e).__name__}: {e}")
+            self._land_safely()
+            try:
+                self.writer.set_status("aborted", error=f"{type(e).__name__}: {e}", stats=self.summary())
+            except Exception:  # the disk may be what failed; the captures already written are intact
+                log.exception("could not record the abort in meta.json")
+            raise
+        finally:
+            self.stats.wall_s = time.perf_counter() - wall0
+        return self.stats
+
+    def _transition(self, new: State, reason: str) -> None:
+        t = self.clock.now()
+        old = self.state
+        self.stats.transitions.append((t, old.value, new.value, reason))
+        text = f"{old.value} -> {new.value}: {reason}"
+        log.info("t=%.1fs %s", t, text)
+        if self.flightlog:
+            self.flightlog.log_event(t, text, level="WARN" if new in (State.ABORT, State.RECOVER) else "INFO")
+        self.state, self._t_state = new, t
+
+    def _land_safely(self) -> None:
+        try:
+            if self.drone.is_flying:
+                self.drone.send_rc(0, 0, 0, 0)
+                self.drone.land()
+        except BaseException:
+            log.exception("landing failed: emergency stop")
+            try:
+                self.drone.emergency()
+            except BaseException:
+                log.exception("emergency stop failed")
+
+    # -- one control step ------------------------------------------------------------------------
+
+    def step(self, setpoint: tuple[float, float, float, float] | None, climb: int = 0) -> None:
+        """Observe, estimate, command (through the guard), log, then let one period pass."""
+        dt, t = self.s.dt, self.clock.now()
+        st = self.drone.state()
+        frame = self.drone.frame()
+        image = None
+        if frame is not None and frame.time > self._last_frame_t:
+            image, self._last_frame_t = frame.image, frame.time
+        stale = st.age(t) > self.s.stale_state_s
+        if stale:
+            self.stats.stale_states += 1
+            self._stale_since = t if self._stale_since is None else self._stale_since
+            if t - self._stale_since > self.s.stale_abort_s:
+                raise MissionAborted(f"drone state stale for {t - self._stale_since:.1f} s")
+            self.pose = self.estimator.update(t, image, None)
+        else:
+            self._stale_since = None
+            self.pose = self.estimator.update(t, image, st.tof_cm, st.pitch, st.roll)
+        if climb and not stale:  # x, y unknown: a vertical-only command, checked against the ToF height
+            rc = RcCommand(0, 0, climb, 0)
+            guarded = self.guard.check_climb(climb, self.estimator.tof_z(st.tof_cm, st.pitch, st.roll), dt)
+        else:
+            rc = RcCommand.hover() if setpoint is None else self.controller.update(setpoint, self.pose, dt)
+            guarded = self.guard.check(rc, self.pose, dt)
+        if guarded != rc:
+            self.stats.guard_interventions += 1
+        self.drone.send_rc(guarded.lr, guarded.fb, guarded.ud, guarded.yaw)
+        self.drone.keepalive()
+        if st.flying:
+            self.stats.flight_time_s += dt
+        self._log_step(t, st, image, setpoint, guarded)
+        self.clock.sleep(dt)
+
+    def _log_step(self, t, st, image, setpoint, rc) -> None:
+        fl = self.flightlog
+        if not fl:
+            return
+        p = self.pose
+        if p.valid:
+            fl.log_pose(t, "estimate", (p.x, p.y, p.z), p.yaw_deg)
+        if self.truth:
+            x, y, z, yaw = self.truth(t)
+            fl.log_pose(t, "true", (x, y, z), yaw)
+        if image is not None:
+            fl.log_camera(t, image)
+        err = self.controller.errors if setpoint is not None else {}
+        fl.log_scalars(t, {"tof_m": st.tof_cm / 100 if st.tof_valid else None, "height_m": st.height_cm / 100,
+                           "battery_pct": st.battery, **{f"pid/{k}": v for k, v in err.items()},
+                           "rc/lr": rc.lr, "rc/fb": rc.fb, "rc/ud": rc.ud, "rc/yaw": rc.yaw})
+
+    def _setpoint(self, xyz) -> tuple[float, float, float, float]:
+        return (xyz[0], xyz[1], xyz[2], self.s.yaw_setpoint)
+
+    def _route(self, a, b) -> list:
+        return list(route_leg(a, b, self.grid.keep_out, self.drone.profile, bounds=self.grid.geofence))
+
+    def _lost(self) -> bool:
+        return self.pose is not None and not self.pose.valid and self.drone.is_flying
+
+    # -- states ----------------------------------------------------------------------------------
+
+    def _preflight(self) -> None:
+        st = self.drone.state()
+        if st.battery < self.s.min_takeoff_battery:
+            if self.swap_battery is None:
+                raise MissionAborted(f"battery {st.battery} % below {self.s.min_takeoff_battery} % and no way to swap")
+            self._transition(State.BATTERY_SWAP, f"battery {st.battery} % too low to take off")
+            return
+        health = self.sensors.status()
+        silent = [sid for sid, st in health.items() if st is None]
+        if silent:
+            log.warning("sensors not answering status before take-off: %s", silent)
+        self._transition(State.TAKEOFF, f"battery {st.battery} %, sensors {sorted(health)} "
+                                        f"({'all answering' if not silent else f'silent: {silent}'})")
+
+    def _takeoff(self) -> None:
+        self.drone.takeoff()
+        for _ in range(int(3.0 / self.s.dt)):
+            self.step(None)
+            if self.pose.valid:
+                break
+        if not self.pose.valid:
+            self._resume_after_recover = State.NEXT
+            self._transition(State.RECOVER, "no markers in view after take-off")
+            return
+        if self.pad is None:
+            self.pad = (self.pose.x, self.pose.y)
+        self._plan()
+        self._transition(State.NEXT, f"airborne at z={self.pose.z:.2f} m, {len(self.remaining)} points to go")
+
+    def _plan(self) -> None:
+        start = (self.pose.x, self.pose.y, self.pose.z)
+        tour = plan_tour(self.remaining, start, self.drone.profile, keep_out=self.grid.keep_out, seed=self.seed,
+                         bounds=self.grid.geofence)
+        self.remaining = list(tour.order)
+        self.stats.tour_cost_s += tour.cost_s
+        self.stats.tour_lower_bound_s += tour.lower_bound_s
+        self.stats.tour_length_m += tour.length_m
+        log.info("%s", tour.report())
+
+    def _next(self) -> None:
+        if not self.remaining:
+            self._transition(State.RETURN_LAND, "all points captured")
+            return
+        nxt = self.remaining[0]
+        if not self._battery_fits(nxt):
+            self._transition(State.RETURN_LAND, f"battery {self.drone.state().battery} % does not cover point "
+                                                f"{nxt.point_id} plus the way back and the reserve")
+            return
+        self.target = nxt
+        here = (self.pose.x, self.pose.y, self.pose.z)
+        self.waypoints = list(self._route(here, nxt.xyz))
+        if self.flightlog:
+            self.flightlog.log_targets(self.clock.now(), self.targets, self.writer.done_points(), nxt.point_id)
+        self._transition(State.GOTO, f"point {nxt.point_id} at {nxt.xyz}, {len(self.remaining)} to go")
+
+    def _battery_fits(self, target: Target) -> bool:
+        p = self.drone.profile
+        here = np.array([self.pose.x, self.pose.y, self.pose.z])
+        there = np.array(target.xyz)
+        pad = np.array([*self.pad, target.z])
+        fly = (np.linalg.norm(there - here) + np.linalg.norm(pad - there)) / (0.6 * p.max_horizontal_speed)
+        capture = self.grid.capture.frames / self.grid.capture.rate_hz + self.s.hold_s + 5.0
+        need_pct = 100.0 * (fly + capture + 10.0) / p.hover_endurance_s
+        return self.drone.state().battery - need_pct >= self.s.battery_reserve_pct
+
+    def _goto(self) -> None:
+        if self._lost():
+            self._enter_recover(State.GOTO)
+            return
+        if not self.waypoints:
+            self._transition(State.SETTLE, f"at point {self.target.point_id}")
+            return
+        wp = self.waypoints[0]
+        final = len(self.waypoints) == 1
+        self.step(self._setpoint(wp))
+        dist = math.dist((self.pose.x, self.pose.y, self.pose.z), wp)
+        if final and dist < 3 * self.s.tol_xy or not final and dist < self.s.waypoint_radius:
+            self.waypoints.pop(0)
+        elif self.clock.now() - self._t_state > self.s.goto_timeout_s:
+            raise MissionAborted(f"could not reach point {self.target.point_id} in {self.s.goto_timeout_s} s")
+
+    def _in_tolerance(self) -> bool:
+        return self.pose.valid and within_tolerance(self.pose, self._setpoint(self.target.xyz),
+                                                    self.s.tol_xy, self.s.tol_z, self.s.tol_yaw)
+
+    def _settle(self) -> None:
+        held_since = None
+        while True:
+            if self._lost():
+                self._enter_recover(State.GOTO)
+                return
+            self.step(self._setpoint(self.target.xyz))
+            now = self.clock.now()
+            if self._in_tolerance():
+                held_since = now if held_since is None else held_since
+                if now - held_since >= self.s.hold_s:
+                    self._transition(State.CAPTURE, f"within tolerance for {self.s.hold_s} s")
+                    return
+            else:
+                held_since = None
+            if now - self._t_state > self.s.settle_timeout_s:
+                self._transition(State.CAPTURE, f"not settled after {self.s.settle_timeout_s} s: capturing, "
+                                                "out-of-tolerance frames are flagged")
+                return
+
+    def _capture(self) -> None:
+        """Capture all sensors while holding; retry short sensors, re-capture if too many frames were off."""
+        target, cap, expected = self.target, self.grid.capture, self.grid.capture.frames
+        sensor_ids = sorted(self.sensors.sensors)
+        attempt = retries = 0
+        best: dict[int, list] = {}
+        track = PoseTrack()
+        timeout = self.s.capture_timeout_factor * expected / cap.rate_hz + 2.0
+
+        def hold(_dt: float) -> None:
+            self.step(self._setpoint(target.xyz))
+            now, p = self.clock.now(), self.pose
+            truth = self.truth(now)[:3] if self.truth else None
+            track.add(now, (p.x, p.y, p.z), p.yaw_deg, p.valid, self._in_tolerance(), truth)
+
+        while True:
+            self._capture_id += 1
+            t0 = self.clock.now()
+            result = self.sensors.capture(f"{target.point_id}-{self._capture_id}", expected, cap.rate_hz,
+                                          timeout_s=timeout, step=hold)
+            self.stats.capture_time_s += self.clock.now() - t0
+            for sid, frames in result.frames.items():
+                if len(frames) > len(best.get(sid, [])):
+                    best[sid] = frames  # keep each sensor's best attempt
+                self.stats.lost[sid] = self.stats.lost.get(sid, 0) + result.stats[sid].lost
+            short = [sid for sid in sensor_ids if len(best.get(sid, [])) < self.s.min_sensor_share * expected]
+            if short and retries < self.s.sensor_retries:
+                retries += 1
+                self._event(f"point {target.point_id}: sensors {short} delivered too few frames; retry {retries}")
+                continue
+            frames = [f for sid in sorted(best) for f in best[sid]]
+            labels = label_frames(np.array([f.host_time for f in frames]), track)
+            out_share = 1.0 - float(np.mean(labels["in_tolerance"])) if frames else 1.0
+            if out_share > self.s.max_out_of_tolerance and attempt < self.s.max_recaptures:
+                attempt += 1
+                self.stats.recaptures += 1
+                self._event(f"point {target.point_id}: {out_share:.0%} of frames out of tolerance; re-capture")
+                best, retries = {}, 0
+                track = PoseTrack()
+                if self._lost():
+                    self._enter_recover(State.GOTO)
+                    return
+                continue
+            break
+        self.writer.write_capture(target, frames, labels, missing_sensors=short, attempt=attempt + 1)
+        for sid in sensor_ids:
+            self.stats.frames[sid] = self.stats.frames.get(sid, 0) + len(best.get(sid, []))
+        self.stats.missing += [(target.point_id, sid) for sid in short]
+        self._record_label_error(labels)
+        if self.flightlog:
+            self.flightlog.log_capture(self.clock.now(), target.point_id,
+                                       {sid: np.abs(np.array([f.csi for f in fr])) for sid, fr in best.items() if fr})
+        self.remaining.pop(0)
+        self.stats.points_done += 1
+        if self.progress:
+            self.progress(len(self.targets) - len(self.remaining), len(self.targets))
+        missing = f", sensors {short} recorded missing" if short else ""
+        self._transition(State.NEXT, f"point {target.point_id} saved ({len(frames)} frames{missing})")
+
+    def _record_label_error(self, labels: dict) -> None:
+        ok = labels["pose_valid"] & np.isfinite(labels["true_x"])
+        if ok.any():
+            self._label_err_xy.append(np.hypot(labels["pose_x"][ok] - labels["true_x"][ok],
+                                               labels["pose_y"][ok] - labels["true_y"][ok]))
+            self._label_err_z.append(np.abs(labels["pose_z"][ok] - labels["true_z"][ok]))
+
+    def _event(self, text: str) -> None:
+        log.info("%s", text)
+        if self.flightlog:
+            self.flightlog.log_event(self.clock.now(), text, level="WARN")
+
+    def _enter_recover(self, back_to: State) -> None:
+        self._resume_after_recover = back_to
+        self.stats.recoveries += 1
+        self._transition(State.RECOVER, f"markers lost (no fix for {self.pose.age:.1f} s)")
+
+    def _recover(self) -> None:
+        climb = int(round(20 * 0.3 / self.drone.profile.max_vertical_speed))
+        while not self.pose.valid:
+            waited = self.clock.now() - self._t_state
+            if waited > self.s.recover_timeout_s:
+                raise MissionAborted(f"markers lost for {waited:.0f} s: landing where we are")
+            self.step(None, climb=0 if waited < self.s.lost_hover_s else climb)
+        back = getattr(self, "_resume_after_recover", State.NEXT)
+        if back == State.GOTO and self.target is not None:
+            here = (self.pose.x, self.pose.y, self.pose.z)
+            self.waypoints = list(self._route(here, self.target.xyz))
+        elif back == State.NEXT and not self.remaining:
+            back = State.RETURN_LAND
+        if back == State.NEXT and self.stats.tour_cost_s == 0.0:
+            self._plan()
+        self._transition(back, f"markers back in view ({self.pose.n_markers} markers)")
+
+    def _return_land(self) -> None:
+        if self.drone.is_flying and self.pose is not None and self.pose.valid:
+            pad = (*self.pad, max(self.pose.z, 0.6))
+            for wp in self._route((self.pose.x, self.pose.y, self.pose.z), pad):
+                t0 = self.clock.now()
+                while self.pose.valid and math.dist((self.pose.x, self.pose.y, self.pose.z), wp) > 0.15:
+                    self.step(self._setpoint(wp))
+                    if self.clock.now() - t0 > self.s.goto_timeout_s:
+                        break
+        if self.drone.is_flying:
+            self.drone.send_rc(0, 0, 0, 0)
+            self.drone.land()
+        if self.remaining:
+            if self.stats.battery_swaps >= self.s.max_battery_swaps or self.swap_battery is None:
+                self._transition(State.DONE, f"landed with {len(self.remaining)} points left (no battery swap)")
+            else:
+                self._transition(State.BATTERY_SWAP, f"landed to swap the battery, {len(self.remaining)} points left")
+        else:
+            self._transition(State.DONE, "landed: mission complete")
+
+    def _battery_swap(self) -> None:
+        self.writer.update(note_battery_swap=self.stats.battery_swaps + 1)
+        self.swap_battery()
+        self.stats.battery_swaps += 1
+        self.stats.tour_cost_s = 0.0 if not self.remaining else self.stats.tour_cost_s
+        self._transition(State.PREFLIGHT, f"battery swapped ({self.drone.state().battery} %)")
+
+    # -- reporting -------------------------------------------------------------------------------
+
+    def summary(self) -> dict:
+        s = self.stats
+        exy = np.concatenate(self._label_err_xy) if self._label_err_xy else np.array([np.nan])
+        ez = np.concatenate(self._label_err_z) if self._label_err_z else np.array([np.nan])
+        return {
+            "points_done": s.points_done, "points_total": len(self.targets), "points_left": len(self.remaining),
+            "frames_per_sensor": {str(k): v for k, v in sorted(s.frames.items())},
+            "lost_per_sensor": {str(k): v for k, v in sorted(s.lost.items())},
+            "recaptures": s.recaptures, "missing_sensor_points": len(s.missing), "battery_swaps": s.battery_swaps,
+            "recoveries": s.recoveries, "flight_time_s": round(s.flight_time_s, 1),
+            "capture_time_s": round(s.capture_time_s, 1), "tour_length_m": round(s.tour_length_m, 1),
+            "tour_cost_s": round(s.tour_cost_s, 1), "tour_lower_bound_s": round(s.tour_lower_bound_s, 1),
+            "guard_interventions": s.guard_interventions, "stale_states": s.stale_states,
+            "label_error_xy_median_m": float(np.nanmedian(exy)),
+            "label_error_xy_p95_m": float(np.nanpercentile(exy, 95)),
+            "label_error_z_median_m": float(np.nanmedian(ez)), "label_error_z_p95_m": float(np.nanpercentile(ez, 95)),
+        }
