@@ -218,7 +218,9 @@ def test_distance_and_turn_commands_fly_their_distance(rig):
     assert math.hypot(x1 - x0 - 0.5, y1 - y0) < 0.06
     tello.rotate_clockwise(90)
     assert abs(drone.true_pose_now()[3] - yaw0 - 90) < 4
-    tello.land()
+    tello.emergency()  # djitellopy does not wait, but the Tello answers: that "ok" is left over
+    assert wait_for(lambda: drone.mode == "landed") and not tello.is_flying
+    assert dt.drones[HOST]["responses"] == [b"ok"]
 
 
 def test_telloDrone_flies_the_emulator(tello):
@@ -238,6 +240,11 @@ def test_telloDrone_flies_the_emulator(tello):
         td.send_rc(0, 0, 0, 0)
         assert drone.true_pose_now()[0] - x0 > 0.6 and max(vgx) > 40
         assert td.state().age(clock.now()) < 0.5
+        drone.faults.stale_state = True  # on the wire: state packets stop
+        time.sleep(0.5)
+        assert td.state().age(clock.now()) > 1.5
+        drone.faults.stale_state = False
+        assert wait_for(lambda: td.state().age(clock.now()) < 0.5)
         td.land()
         assert drone.mode == "landed" and not td.is_flying
         td.disconnect()
