@@ -303,8 +303,9 @@ def _extra_column(values: list, key: str) -> np.ndarray:
     return np.array([np.nan if v is None else v for v in values], dtype=np.float64)
 
 
+_DICT = pa.dictionary(pa.int32(), pa.string())  # few distinct MACs: no Python string per row
 _ARROW_TYPES = {
-    f: {c: pa.string() if c in STRING_COLUMNS else pa.float64() if c in FLOAT_COLUMNS else pa.int64() for c in cols}
+    f: {c: _DICT if c in STRING_COLUMNS else pa.float64() if c in FLOAT_COLUMNS else pa.int64() for c in cols}
     | {"data": pa.string()}
     for f, cols in COLUMNS.items()
 }
@@ -320,7 +321,8 @@ def _read_table(fmt: str, text: bytes, n: int) -> tuple[dict[str, np.ndarray], n
             read_options=pacsv.ReadOptions(column_names=[*names, "data"]),
             parse_options=pacsv.ParseOptions(quote_char='"' if fmt != CSI_TOOL else False),
             convert_options=pacsv.ConvertOptions(
-                column_types=_ARROW_TYPES[fmt], null_values=[], strings_can_be_null=False
+                column_types=_ARROW_TYPES[fmt], null_values=[], strings_can_be_null=False,
+                include_columns=[c for c in (*names, "data") if c != "type"],
             ),
         )
     except (pa.ArrowInvalid, pa.ArrowTypeError):
@@ -338,7 +340,14 @@ def _read_table(fmt: str, text: bytes, n: int) -> tuple[dict[str, np.ndarray], n
         values = np.fromstring(blob.replace(b"[", b" ").replace(b"]", f"{sep}{_MARK}{sep}".encode()), np.int64, sep=sep)
     except ValueError:
         return None
-    return {name: table.column(name).to_numpy(zero_copy_only=False) for name in names}, values
+    return {name: _to_numpy(table.column(name)) for name in names if name != "type"}, values
+
+
+def _to_numpy(column: pa.ChunkedArray) -> np.ndarray:
+    if pa.types.is_dictionary(column.type):
+        column = column.combine_chunks()
+        return column.dictionary.to_numpy(zero_copy_only=False).astype(object)[column.indices.to_numpy()]
+    return column.to_numpy()
 
 
 def _parse_chunk(fmt: str, text: bytes, n: int, sensor_id: int, opts: ParseOptions) -> dict | None:
@@ -347,8 +356,8 @@ def _parse_chunk(fmt: str, text: bytes, n: int, sensor_id: int, opts: ParseOptio
     if read is None:
         return None
     cols, values = read
-    marks = np.flatnonzero(values == _MARK)
-    if marks.size != n or np.count_nonzero(values > 127) != n or (values.size and values.min() < -128):
+    marks = np.flatnonzero(values > 127)
+    if marks.size != n or (values[marks] != _MARK).any() or values.min() < -128:
         return None
     counts = np.diff(marks, prepend=-1) - 1
     width = int(counts.max())
