@@ -25,6 +25,7 @@ SUBCARRIER_SPACING_HZ = 312_500.0
 N_SUBCARRIERS = 52
 _SUBCARRIER_INDEX = np.r_[np.arange(-26, 0), np.arange(1, 27)]
 N_SURFACES = 6  # x = 0, x = Lx, y = 0, y = Ly, floor z = 0, ceiling z = H
+_DIRECT_MAX = 16  # up to this many positions the subcarrier sum uses one exponential instead of the recurrence
 _CHUNK = 4096  # drone positions per block: keeps the (paths, chunk) working arrays in cache
 
 
@@ -141,6 +142,10 @@ def frequency_response(gains: np.ndarray, delays: np.ndarray, channel: int) -> n
     # Phases in float64 modulo one cycle, then float32 complex for the cheap recurrence.
     z = (gains * np.exp(-2j * np.pi * np.mod(f_first * delays, 1.0))).astype(np.complex64)
     step = np.exp(-2j * np.pi * (SUBCARRIER_SPACING_HZ * delays)).astype(np.complex64)
+    if gains.shape[1] <= _DIRECT_MAX:  # a few positions (the per-frame path): one exponential is cheaper
+        k = np.float32(SUBCARRIER_SPACING_HZ) * (_SUBCARRIER_INDEX + 26).astype(np.float32)
+        h = np.einsum("pn,pnk->nk", z, np.exp(-2j * np.pi * (delays.astype(np.float32)[..., None] * k)))
+        return (h * (fc / subcarrier_frequencies_hz(channel))).astype(np.complex64)
     out = np.empty((N_SUBCARRIERS, gains.shape[1]), dtype=np.complex64)
     col = 0
     for k in range(-26, 27):

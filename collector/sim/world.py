@@ -53,8 +53,8 @@ class WorldSettings:
     fading_components: int = 12
     fading_max_hz: float = 150.0
     # Session drift
-    drift_scatterer_m: float = 0.01  # std of each scatterer's displacement per session
-    drift_rcs_db: float = 1.0
+    drift_scatterer_m: float = 0.006  # std of each scatterer's displacement per session
+    drift_rcs_db: float = 0.3
     drift_sensor_gain_db: float = 0.3  # per-sensor gain offset per session (re-seated antenna, temperature)
     # Packets
     loss_probability: float = 0.02
