@@ -102,6 +102,7 @@ def test_lockstep_clock_is_refused_realtime_clocks_are_fine():
         emu = TelloEmulator(SimTello(clock, GRID), clock, video=False)
         assert emu.address[0] == HOST and emu.address[1] not in (0, 8889)
         emu.stop()
+        assert emu.address[1] > 0  # still known after stop
 
 
 def test_state_line_is_exactly_what_djitellopy_parses():

@@ -109,27 +109,26 @@ class TelloEmulator:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, command_port))
         self._sock.settimeout(0.05)
+        self._address: tuple[str, int] = self._sock.getsockname()[:2]
         self._video_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._stop = threading.Event()
         self._jobs: queue.Queue[tuple[str, tuple]] = queue.Queue()
         self._busy = threading.Event()  # a maneuver runs: rc from the client is ignored meanwhile
         self._threads: list[threading.Thread] = []
-        self.sdk_mode = False
+        self.sdk_mode, self.streaming = False, False
         self.client_ip: str | None = None
-        self.streaming = False
         self.downvision = 0  # power-on camera: the forward one
         self.speed_cm_s = 100.0
         self.received: list[str] = []  # every datagram's text, in order (for tests and debugging)
         self.last_command_time = -math.inf  # clock time the last datagram arrived
-        self._flight_time = 0.0
-        self._sdk_since = 0.0
+        self._flight_time = self._sdk_since = 0.0
 
     # -- lifecycle --------------------------------------------------------------------------------
 
     @property
     def address(self) -> tuple[str, int]:
         """Where to send commands: (host, command port)."""
-        return self._sock.getsockname()[:2]
+        return self._address
 
     def start(self) -> TelloEmulator:
         workers = [self._receive_loop, self._work_loop, self._state_loop] + ([self._video_loop] if self.video else [])
