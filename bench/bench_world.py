@@ -35,15 +35,16 @@ def throughput(grid: Grid, n: int = 100_000, n_single: int = 2_000) -> tuple[flo
     times = np.arange(n) / 50.0
     sid = grid.room.sensors[0].id
     world.frames(sid, pos[:100], times[:100], rng)  # warm-up
+    # CPU time of this process: the figure stays meaningful on a machine shared with other jobs.
     best = 0.0
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         world.frames(sid, pos, times, rng)
-        best = max(best, n / (time.perf_counter() - t0))
-    t0 = time.perf_counter()
+        best = max(best, n / (time.process_time() - t0))
+    t0 = time.process_time()
     for i in range(n_single):
         world.frame(sid, pos[i], times[i], i, rng)
-    return best, n_single / (time.perf_counter() - t0)
+    return best, n_single / (time.process_time() - t0)
 
 
 def capture(grid: Grid, settings: WorldSettings, frames_per_point: int, rng: np.random.Generator) -> dict:
@@ -141,7 +142,7 @@ def main() -> None:
     grids = {name: load_grid(ROOT / "grids" / f"{name}.yaml") for name in ("quick", "5x5")}
     if not args.skip_speed:
         vec, single = throughput(grids["5x5"])
-        print(f"throughput: vectorised {vec:,.0f} frames/s, per-frame {single:,.0f} frames/s")
+        print(f"throughput (per CPU second): vectorised {vec:,.0f} frames/s, per-frame {single:,.0f} frames/s")
     stats = real_data_statistics(grids["5x5"], settings, args.frames_per_point)
     print("raw amplitude statistics, 5x5 (real S3 sample: mean 13.4, max 36, ~26 zeros/1e5, frame-mean std "
           "0.9-1.0 room / 0.5 within, nearest same 12.4 / other 27.9):")

@@ -171,7 +171,8 @@ class CsiWorld:
         Returns raw int8 (N, 104) esp-radar order (subcarriers -26..-1, +1..+26, imaginary first), csi
         complex64 (N, 52) = the raw values as I + jQ (NaN where first_word_invalid marks them), agc_gain
         uint8, fft_gain int8, rssi int8, noise_floor int8, first_word_invalid bool, lost bool (values of
-        lost packets are filled but never reached the host), and power_dbm (the true received power).
+        lost packets are filled but never reached the host), power_dbm (the true received power) and
+        last_power_dbm (the AGC loop's memory: pass it as `previous_power_dbm` to continue the stream).
         """
         s = self.settings
         positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
