@@ -105,12 +105,14 @@ def main() -> None:
 
     tool_rows = FIXTURES.joinpath("esp32-csi-tool_example.csv").read_text().splitlines()[1:]
     tool_lines = (tool_rows * (args.lines // len(tool_rows) + 1))[: args.lines]
-    ours = len(tool_lines) / best(lambda: parse_lines(tool_lines), args.repeat)
     theirs = csiread_rate(tool_lines, args.repeat)
     print(f"\nESP32-CSI-Tool fixture rows repeated to {len(tool_lines):,} lines:")
-    print(f"  parse_lines   {ours:>12,.0f} lines/s")
     if theirs:
-        print(f"  csiread.ESP32 {theirs:>12,.0f} lines/s   ratio {ours / theirs:.2f}x")
+        print(f"  csiread.ESP32           {theirs:>12,.0f} lines/s")
+    for threads in (1, 2):
+        ours = len(tool_lines) / best(lambda threads=threads: parse_lines(tool_lines, threads=threads), args.repeat)
+        ratio = f"   ratio {ours / theirs:.2f}x" if theirs else ""
+        print(f"  parse_lines threads={threads} {ours:>12,.0f} lines/s{ratio}")
 
     print(f"\nsimulated lines ({args.lines:,} per format, format_line):")
     for fmt in FORMATS:

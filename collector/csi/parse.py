@@ -12,8 +12,10 @@ A line is identified by itself: the number of columns before the data and whethe
 from __future__ import annotations
 
 import io
+import os
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import pyarrow as pa
@@ -322,16 +324,17 @@ def _read_table(fmt: str, text: bytes, n: int) -> tuple[dict[str, np.ndarray], n
             parse_options=pacsv.ParseOptions(quote_char='"' if fmt != CSI_TOOL else False),
             convert_options=pacsv.ConvertOptions(
                 column_types=_ARROW_TYPES[fmt], null_values=[], strings_can_be_null=False,
-                include_columns=[c for c in (*names, "data") if c != "type"],
             ),
         )
     except (pa.ArrowInvalid, pa.ArrowTypeError):
         return None
-    if table.num_rows != n:
-        return None
+    if table.num_rows != n or table.column("type").combine_chunks().dictionary.to_pylist() != ["CSI_DATA"]:
+        return None  # blank lines, a line broken in two, or text that is not a CSI line
     # The string column's value buffer holds every "[...]" back to back: one np.fromstring reads them all.
     data = table.column("data").combine_chunks()
     offsets = np.frombuffer(data.buffers()[1], np.int32, n + 1, data.offset * 4)
+    if np.diff(offsets).max() > MAX_LINE_CHARS - 1024:  # near the limit: the line-by-line path decides
+        return None
     blob = data.buffers()[2].to_pybytes()[offsets[0]: offsets[-1]]
     if blob.count(b"[") != n or blob.count(b"]") != n or blob[:1] != b"[":
         return None
@@ -428,7 +431,7 @@ def _concat(parts: list[tuple[np.ndarray, dict]]) -> CsiBatch:
 
 
 def _clean_chunk(chunk: list, fmt: str | None) -> tuple[str, bytes] | None:
-    """(format, text) when every line of the chunk is a CSI line of one format (C-level checks only)."""
+    """(format of the first line, joined text): a guess that every line is a CSI line of that format."""
     first = chunk[0]
     try:
         if isinstance(first, str):
@@ -438,12 +441,9 @@ def _clean_chunk(chunk: list, fmt: str | None) -> tuple[str, bytes] | None:
     except (TypeError, UnicodeDecodeError):
         return None
     detected = detect_format(chunk[0])
-    if detected is None or (fmt is not None and detected != fmt) or max(map(len, chunk)) > MAX_LINE_CHARS:
+    if detected is None or (fmt is not None and detected != fmt):
         return None
-    if text.count("\n") != len(chunk) - (not text.endswith("\n")):  # a line with a newline inside
-        return None
-    csi_lines = text.count("\nCSI_DATA,") + text.startswith("CSI_DATA,")
-    return (detected, text.encode()) if csi_lines == len(chunk) else None
+    return detected, text.encode()  # _read_table checks every row (count, type, length)
 
 
 def _parse_lines_chunk(chunk: list, start: int, fmt: str | None, sensor_id: int, opts: ParseOptions,
@@ -511,9 +511,13 @@ def _parse_lines_chunk(chunk: list, start: int, fmt: str | None, sensor_id: int,
 
 def parse_lines(
     lines: Iterable[str | bytes] | str | bytes, fmt: str | None = None, sensor_id: int = 0,
-    options: ParseOptions | None = None,
+    options: ParseOptions | None = None, threads: int | None = None,
 ) -> tuple[CsiBatch, ParseStats]:
-    """Many lines -> (CsiBatch in input order, ParseStats). Non-CSI and bad lines are counted and skipped."""
+    """Many lines -> (CsiBatch in input order, ParseStats). Non-CSI and bad lines are counted and skipped.
+
+    `threads`: chunks of CHUNK_LINES lines parse in this many threads (np.fromstring and pyarrow release the
+    GIL); default 1, as the gain is unmeasured on a shared machine.
+    """
     if fmt is not None:
         _check_format(fmt)
     opts = options or ParseOptions()
@@ -521,17 +525,34 @@ def parse_lines(
         lines = lines.splitlines()
     elif isinstance(lines, bytes | bytearray):
         lines = bytes(lines).split(b"\n")
-    stats = ParseStats()
-    parts: list[tuple[np.ndarray, dict]] = []
+    jobs: list[tuple[list, int]] = []
     chunk: list = []
     start = 0
     for line in lines:
         chunk.append(line)
         if len(chunk) == CHUNK_LINES:
-            _parse_lines_chunk(chunk, start, fmt, sensor_id, opts, stats, parts)
+            jobs.append((chunk, start))
             start += len(chunk)
             chunk = []
-    _parse_lines_chunk(chunk, start, fmt, sensor_id, opts, stats, parts)
+    if chunk:
+        jobs.append((chunk, start))
+
+    def job(args: tuple[list, int]) -> tuple[ParseStats, list]:
+        stats, parts = ParseStats(), []
+        _parse_lines_chunk(args[0], args[1], fmt, sensor_id, opts, stats, parts)
+        return stats, parts
+
+    workers = min(threads or 1, len(jobs), os.cpu_count() or 1)
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            results = list(pool.map(job, jobs))
+    else:
+        results = [job(j) for j in jobs]
+    stats, parts = ParseStats(), []
+    for st, pt in results:
+        for f in fields(ParseStats):
+            setattr(stats, f.name, getattr(stats, f.name) + getattr(st, f.name))
+        parts += pt
     return _concat(parts), stats
 
 
