@@ -80,17 +80,19 @@ class ControlGains:
     yaw: tuple[float, float, float] = (1.2, 0.05, 0.0)
 
     @classmethod
-    def for_profile(cls, profile: Any, xy_per_s: float = 0.8, z_per_s: float = 1.2,
+    def for_profile(cls, profile: Any, xy_per_s: float = 1.5, z_per_s: float = 1.2,
                     yaw_per_s: float = 1.0) -> ControlGains:
         """Gains from closed-loop bandwidths (1/s) and the drone's speed at rc 100 (a `DroneProfile`).
 
         Kp = bandwidth * 100 / max speed: an error of e metres asks for about bandwidth * e m/s.
-        Ki and Kd keep the same proportions as the defaults (tuned on the lagged sim plant).
+        xy: Ki = 0.4 Kp, Kd = 0.3 Kp, tuned in the full simulated mission (wind, 10 Hz state, command
+        latency, camera at 15 Hz): it holds 5 cm through a 10 s capture where 0.8 / 0.1 / 0.375 drifted
+        out and forced re-captures. z and yaw keep the proportions tuned on the lagged plant.
         """
         kxy = xy_per_s * 100.0 / profile.max_horizontal_speed
         kz = z_per_s * 100.0 / profile.max_vertical_speed
         kyaw = yaw_per_s * 100.0 / profile.max_yaw_rate
-        return cls((kxy, kxy * 0.1, kxy * 0.375), (kz, kz * 0.125, kz / 12.0), (kyaw, kyaw * 0.04, 0.0))
+        return cls((kxy, kxy * 0.4, kxy * 0.3), (kz, kz * 0.125, kz / 12.0), (kyaw, kyaw * 0.04, 0.0))
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ class FlightLog:
 
     CAMERA_PERIOD_S = 2.0
     POSE_PERIOD_S = 0.5
+    SERIES_PERIOD_S = 0.5
     TRAIL_LEN = 300
 
     def __init__(self, run_dir: Path, recording_id: str | None = None, viewer: bool = False, enabled: bool = True):
@@ -73,6 +74,7 @@ class FlightLog:
                 sinks.append(rr.GrpcSink())
             self.rec.set_sinks(*sinks, default_blueprint=blueprint())
         self._last: dict[str, float] = {}
+        self._named: set[str] = set()
         self._trail: dict[str, list] = {"true": [], "estimate": []}
 
     # -- helpers -------------------------------------------------------------------------------
@@ -143,14 +145,16 @@ class FlightLog:
         else:
             self.rec.log("camera/markers", rr.Clear(recursive=False))
 
-    def log_scalars(self, t: float, values: dict[str, float], period: float | None = None) -> None:
-        """values: {"tof_m": .., "height_m": .., "pid/x": .., "rc/fb": .., "battery": ..}."""
-        if not self.enabled or not self._due("scalars", t, self.POSE_PERIOD_S if period is None else period):
+    def log_series(self, t: float, groups: dict[str, dict[str, float]]) -> None:
+        """One plot per group, one line per key: {"rc": {"lr": .., "fb": ..}, "battery_pct": {...}}."""
+        if not self.enabled or not self._due("series", t, self.SERIES_PERIOD_S):
             return
         self._time(t)
-        for k, v in values.items():
-            if v is not None and np.isfinite(v):
-                self.rec.log(f"plots/{k}", rr.Scalars(float(v)))
+        for group, values in groups.items():
+            if group not in self._named:
+                self.rec.log(f"plots/{group}", rr.SeriesLines(names=list(values)), static=True)
+                self._named.add(group)
+            self.rec.log(f"plots/{group}", rr.Scalars([float(v) for v in values.values()]))
 
     def log_event(self, t: float, text: str, level: str = "INFO") -> None:
         if not self.enabled:

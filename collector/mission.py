@@ -56,6 +56,7 @@ class MissionSettings:
     waypoint_radius: float = 0.15  # intermediate waypoints count as reached within this
     goto_timeout_s: float = 60.0
     yaw_setpoint: float = 0.0
+    capture_vision_period_s: float = 0.3  # camera period while holding for a capture (labels interpolate)
     max_out_of_tolerance: float = 0.2  # re-capture a point when more of its frames were out of tolerance
     max_recaptures: int = 2
     min_sensor_share: float = 0.8  # a sensor delivering fewer frames is retried, then recorded missing
@@ -119,6 +120,7 @@ class Mission:
         self._stale_since: float | None = None
         self._capture_id = 0
         self._resume_after_recover = State.NEXT
+        self._last_vision_t = -math.inf
         self._label_err_xy: list[np.ndarray] = []
         self._label_err_z: list[np.ndarray] = []
 
@@ -182,14 +184,18 @@ class Mission:
 
     # -- one control step ------------------------------------------------------------------------
 
-    def step(self, setpoint: tuple[float, float, float, float] | None, climb: int = 0) -> None:
-        """Observe, estimate, command (through the guard), log, then let one period pass."""
+    def step(self, setpoint: tuple[float, float, float, float] | None, climb: int = 0, vision: bool = True) -> None:
+        """Observe, estimate, command (through the guard), log, then let one period pass.
+
+        `vision=False` skips the camera this step (ToF still updates z): while holding for a capture
+        the drone barely moves, and the detector is the most expensive thing in the loop."""
         dt, t = self.s.dt, self.clock.now()
         st = self.drone.state()
-        frame = self.drone.frame()
+        frame = self.drone.frame() if vision else None
         image = None
         if frame is not None and frame.time > self._last_frame_t:
             image, self._last_frame_t = frame.image, frame.time
+            self._last_vision_t = t
         stale = st.age(t) > self.s.stale_state_s
         if stale:
             self.stats.stale_states += 1
@@ -228,9 +234,11 @@ class Mission:
         if image is not None:
             fl.log_camera(t, image)
         err = self.controller.errors if setpoint is not None else {}
-        fl.log_scalars(t, {"tof_m": st.tof_cm / 100 if st.tof_valid else None, "height_m": st.height_cm / 100,
-                           "battery_pct": st.battery, **{f"pid/{k}": v for k, v in err.items()},
-                           "rc/lr": rc.lr, "rc/fb": rc.fb, "rc/ud": rc.ud, "rc/yaw": rc.yaw})
+        fl.log_series(t, {"height": {"tof_m": st.tof_cm / 100 if st.tof_valid else float("nan"),
+                                     "height_m": st.height_cm / 100, "estimate_z_m": p.z},
+                          "battery_pct": {"battery": st.battery},
+                          "pid_error": {k: err.get(k, float("nan")) for k in ("x", "y", "z", "yaw")},
+                          "rc": {"lr": rc.lr, "fb": rc.fb, "ud": rc.ud, "yaw": rc.yaw}})
 
     def _setpoint(self, xyz) -> tuple[float, float, float, float]:
         return (xyz[0], xyz[1], xyz[2], self.s.yaw_setpoint)
@@ -358,7 +366,8 @@ class Mission:
         timeout = self.s.capture_timeout_factor * expected / cap.rate_hz + 2.0
 
         def hold(_dt: float) -> None:
-            self.step(self._setpoint(target.xyz))
+            self.step(self._setpoint(target.xyz),
+                      vision=self.clock.now() - self._last_vision_t >= self.s.capture_vision_period_s)
             now, p = self.clock.now(), self.pose
             truth = self.truth(now)[:3] if self.truth else None
             track.add(now, (p.x, p.y, p.z), p.yaw_deg, p.valid, self._in_tolerance(), truth)
