@@ -15,12 +15,14 @@ from pathlib import Path
 
 from collector.clock import SimClock, WallClock
 from collector.drone import make_drone
+from collector.drone.base import TELLO
 from collector.flightlog import FlightLog
 from collector.grid import Grid, load_grid
 from collector.hardware import Hardware, load_hardware
 from collector.mission import Mission, MissionSettings, MissionStats
 from collector.recording import RunWriter
 from collector.sensors.client import SensorClient
+from collector.sim.faults import FaultPlan
 from collector.vision import EstimatorConfig, MarkerDetector, PoseEstimator
 
 log = logging.getLogger("ciuav.collect")
@@ -43,8 +45,7 @@ class CollectOptions:
     progress: bool = True
     mission: MissionSettings = field(default_factory=MissionSettings)
     world: dict = field(default_factory=dict)  # WorldSettings overrides for the simulator
-    sim_faults: object | None = None  # collector.drone.sim.SimFaults for the simulated drone
-    sensor_fault: object | None = None  # fault hook for the simulated sensors' send path
+    faults: FaultPlan | None = None  # simulator fault injection (tests, soak)
 
 
 @dataclass
@@ -52,6 +53,14 @@ class CollectResult:
     run_dir: Path
     stats: MissionStats
     summary: dict
+
+
+class CollectInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM) during a flight: the drone landed and the run can be resumed."""
+
+    def __init__(self, run_dir: Path | None):
+        super().__init__(f"interrupted; resume with: collect --resume {run_dir}")
+        self.run_dir = run_dir
 
 
 class Rig:
@@ -63,8 +72,14 @@ class Rig:
         self.clock = SimClock(speed=1.0 if opts.realtime else None) if simulated_drone else WallClock()
         if simulated_drone:
             from collector.drone.sim import SimFaults
+            from collector.sim.camera import FloorCamera
+            from collector.sim.faults import FaultyCamera
+
+            plan = opts.faults
+            camera = FloorCamera(grid.aruco, TELLO.intrinsics(), opts.seed)
             self.drone = make_drone("sim", clock=self.clock, grid=grid, seed=opts.seed,
-                                    faults=opts.sim_faults or SimFaults())
+                                    camera=FaultyCamera(camera, plan, self.clock) if plan else camera,
+                                    faults=(plan.drone if plan and plan.drone else None) or SimFaults())
             self.truth = self.drone.true_pose
             self.swap_battery = self.drone.swap_battery
         else:
@@ -90,7 +105,7 @@ class Rig:
             from collector.sim.sensors import SimSensors
             from collector.sim.world import WorldSettings
             world = WorldSettings(seed=opts.seed, session=opts.session, **opts.world)
-            self.sim_sensors = SimSensors(grid, self.drone.true_pose, self.clock, world, fault=opts.sensor_fault)
+            self.sim_sensors = SimSensors(grid, self.drone.true_pose, self.clock, world, faults=opts.faults)
             self._closers.append(self.sim_sensors.close)
             addresses = self.sim_sensors.addresses
             self.sensors_meta = [{"id": s.id, "position": list(s.position), "simulated": True,
@@ -160,6 +175,8 @@ def collect(opts: CollectOptions) -> CollectResult:
                           progress=progress, seed=opts.seed)
         stats = mission.run()
         return CollectResult(writer.run_dir, stats, mission.summary())
+    except KeyboardInterrupt:
+        raise CollectInterrupted(writer.run_dir if writer else None) from None
     finally:
         if bar is not None:
             bar.close()

@@ -15,6 +15,7 @@ import numpy as np
 from collector.clock import Clock
 from collector.grid import Grid
 from collector.sensors.server import SensorServer
+from collector.sim.faults import FaultPlan, SensorFaults
 from collector.sim.world import CsiWorld, WorldSettings
 
 TruePose = Callable[[float], tuple[float, float, float, float]]
@@ -24,7 +25,7 @@ class SimSensors:
     """Three (or however many the grid has) simulated sensors and their addresses."""
 
     def __init__(self, grid: Grid, truth: TruePose, clock: Clock, settings: WorldSettings | None = None,
-                 fault=None):
+                 faults: FaultPlan | None = None):
         settings = settings or WorldSettings()
         self.loss = settings.loss_probability
         # The world computes every frame; loss is applied by the server on its send path.
@@ -34,7 +35,8 @@ class SimSensors:
         for s in grid.room.sensors:
             rng = np.random.default_rng([settings.seed, settings.session, s.id])
             self.servers[s.id] = SensorServer(s.id, self._source(s.id, rng), clock, loss=self.loss,
-                                              seed=settings.seed * 1000 + s.id, fault=fault)
+                                              seed=settings.seed * 1000 + s.id,
+                                              fault=SensorFaults(faults, clock, s.id) if faults else None)
 
     def _source(self, sensor_id: int, rng: np.random.Generator):
         def frame(seq: int, t: float):
