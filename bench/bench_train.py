@@ -26,7 +26,7 @@ KINDS = ("sis-mobilenet", "sis-resnet", "sis-inception", "single-task-mobilenet"
 def synthetic(n: int, f: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     y = rng.uniform([0, 0, 0.6], [5, 5, 2.0], (n, 3)).astype(np.float32)
-    proj = rng.normal(size=(3, f, 3))
+    proj = np.random.default_rng(1234).normal(size=(3, f, 3))  # one fixed "room" for every split
     X = np.stack([10 + 3 * np.tanh(0.4 * (y - 2.5) @ proj[s].T) for s in range(3)], axis=1)
     return X.astype(np.float32), np.ones((n, 3), bool), y
 
