@@ -121,6 +121,7 @@ class Mission:
         self._capture_id = 0
         self._resume_after_recover = State.NEXT
         self._last_vision_t = -math.inf
+        self._battery_at_takeoff = (0.0, 100)
         self._label_err_xy: list[np.ndarray] = []
         self._label_err_z: list[np.ndarray] = []
 
@@ -254,7 +255,7 @@ class Mission:
     def _preflight(self) -> None:
         st = self.drone.state()
         if st.battery < self.s.min_takeoff_battery:
-            if self.swap_battery is None:
+            if self.swap_battery is None or self.stats.battery_swaps >= self.s.max_battery_swaps:
                 raise MissionAborted(f"battery {st.battery} % below {self.s.min_takeoff_battery} % and no way to swap")
             self._transition(State.BATTERY_SWAP, f"battery {st.battery} % too low to take off")
             return
@@ -266,6 +267,7 @@ class Mission:
                                         f"({'all answering' if not silent else f'silent: {silent}'})")
 
     def _takeoff(self) -> None:
+        self._battery_at_takeoff = (self.clock.now(), self.drone.state().battery)
         self.drone.takeoff()
         for _ in range(int(3.0 / self.s.dt)):
             self.step(None)
@@ -307,14 +309,23 @@ class Mission:
         self._transition(State.GOTO, f"point {nxt.point_id} at {nxt.xyz}, {len(self.remaining)} to go")
 
     def _battery_fits(self, target: Target) -> bool:
+        """Enough charge to fly there, settle, capture, fly back to the pad and land, above the reserve?
+
+        The drain rate is the larger of the profile's (hover endurance) and the one measured since
+        take-off, so an old battery or a cold room shortens the legs by itself."""
         p = self.drone.profile
         here = np.array([self.pose.x, self.pose.y, self.pose.z])
         there = np.array(target.xyz)
         pad = np.array([*self.pad, target.z])
-        fly = (np.linalg.norm(there - here) + np.linalg.norm(pad - there)) / (0.6 * p.max_horizontal_speed)
-        capture = self.grid.capture.frames / self.grid.capture.rate_hz + self.s.hold_s + 5.0
-        need_pct = 100.0 * (fly + capture + 10.0) / p.hover_endurance_s
-        return self.drone.state().battery - need_pct >= self.s.battery_reserve_pct
+        fly_s = (np.linalg.norm(there - here) + np.linalg.norm(pad - there)) / (0.6 * p.max_horizontal_speed)
+        capture_s = self.grid.capture.frames / self.grid.capture.rate_hz + 2 * self.s.hold_s
+        need_s = fly_s + capture_s + target.z / (0.5 * p.max_vertical_speed) + 5.0
+        battery, now = self.drone.state().battery, self.clock.now()
+        rate = 100.0 / p.hover_endurance_s
+        t0, b0 = self._battery_at_takeoff
+        if now - t0 > 5.0 and b0 > battery:
+            rate = max(rate, (b0 - battery) / (now - t0))
+        return battery - need_s * rate >= self.s.battery_reserve_pct
 
     def _goto(self) -> None:
         if self._lost():
@@ -471,11 +482,19 @@ class Mission:
             self._transition(State.DONE, "landed: mission complete")
 
     def _battery_swap(self) -> None:
+        if self.stats.battery_swaps >= self.s.max_battery_swaps:
+            raise MissionAborted(f"{self.stats.battery_swaps} battery swaps and still points left")
         self.writer.update(note_battery_swap=self.stats.battery_swaps + 1)
+        t_swap = self.clock.now()
         self.swap_battery()
         self.stats.battery_swaps += 1
-        self.stats.tour_cost_s = 0.0 if not self.remaining else self.stats.tour_cost_s
-        self._transition(State.PREFLIGHT, f"battery swapped ({self.drone.state().battery} %)")
+        st = self.drone.state()
+        while st.time <= t_swap and self.clock.now() - t_swap < 5.0:  # wait for a state sample after the swap
+            self.clock.sleep(self.s.dt)
+            st = self.drone.state()
+        if st.battery < self.s.min_takeoff_battery:
+            raise MissionAborted(f"battery reads {st.battery} % after the swap (need {self.s.min_takeoff_battery} %)")
+        self._transition(State.PREFLIGHT, f"battery swapped ({st.battery} %)")
 
     # -- reporting -------------------------------------------------------------------------------
 

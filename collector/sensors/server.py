@@ -22,15 +22,18 @@ from collector.csi.parse import format_line
 from collector.sensors import protocol as p
 
 FrameSource = Callable[[int, float], CsiFrame]
+BatchSource = Callable[[list[int], list[float]], list[CsiFrame]]
 
 
 class SensorServer:
     def __init__(self, sensor_id: int, frame_source: FrameSource, clock: Clock, host: str = "127.0.0.1",
-                 port: int = 0, loss: float = 0.0, seed: int = 0, fault: Any = None):
+                 port: int = 0, loss: float = 0.0, seed: int = 0, fault: Any = None,
+                 batch_source: BatchSource | None = None):
         if not 0.0 <= loss <= 1.0:
             raise ValueError(f"loss must be within [0, 1], got {loss}")
         self.sensor_id = sensor_id
         self.frame_source = frame_source
+        self.batch_source = batch_source  # optional: (seqs, times) -> frames, one call for many due frames
         self.clock = clock
         self.loss = loss
         self.fault = fault
@@ -109,9 +112,12 @@ class SensorServer:
             current[2].join(timeout=2.0)
 
     def _run(self, msg: p.Start, addr: tuple[str, int], token: int | None, t0: float, stop: threading.Event) -> None:
+        """Frame k is due at t0 + k / rate. Each wake-up sends every frame already due, computed in one
+        batch when the source can (a lockstep clock jumps a whole control period at a time)."""
         try:
-            for k in range(msg.n_frames):
-                t = t0 + k / msg.rate_hz
+            k, n, rate = 0, msg.n_frames, msg.rate_hz
+            while k < n:
+                t = t0 + k / rate
                 if token is not None:
                     if not self.clock.wait_until(t, token, stop):
                         break
@@ -120,9 +126,19 @@ class SensorServer:
                         self.clock.sleep(min(0.01, t - self.clock.now()))
                     if stop.is_set():
                         break
-                self._send_frame(addr, t)
+                k_end = min(n, max(k + 1, int((self.clock.now() - t0) * rate + 1e-9) + 1))
+                times = [t0 + j / rate for j in range(k, k_end)]
+                seqs = list(range(self._seq, self._seq + len(times)))
+                self._seq += len(times)
+                if self.batch_source is not None:
+                    frames = self.batch_source(seqs, times)
+                else:
+                    frames = [self.frame_source(q, tj) for q, tj in zip(seqs, times, strict=True)]
+                for seq, frame in zip(seqs, frames, strict=True):
+                    self._send_frame(addr, frame, seq)
                 with self._lock:
-                    self._sent += 1
+                    self._sent += len(times)
+                k = k_end
             with self._lock:
                 sent = self._sent
             self._reply(p.Done(msg.capture_id, sent), addr)
@@ -130,11 +146,9 @@ class SensorServer:
             if token is not None:
                 self.clock.leave(token)
 
-    def _send_frame(self, addr: tuple[str, int], t: float) -> None:
+    def _send_frame(self, addr: tuple[str, int], frame: CsiFrame, seq: int) -> None:
         """The one send path for CSI frames: sequence number, loss and fault injection."""
-        seq = self._seq
-        self._seq += 1
-        frame = dataclasses.replace(self.frame_source(seq, t), seq=seq, sensor_id=self.sensor_id)
+        frame = dataclasses.replace(frame, seq=seq, sensor_id=self.sensor_id)
         payloads = [format_line(frame, ESP_RADAR).encode("ascii")]
         if self.fault is not None:
             payloads = list(self.fault.outgoing(payloads[0], seq))

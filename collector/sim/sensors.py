@@ -36,14 +36,21 @@ class SimSensors:
             rng = np.random.default_rng([settings.seed, settings.session, s.id])
             self.servers[s.id] = SensorServer(s.id, self._source(s.id, rng), clock, loss=self.loss,
                                               seed=settings.seed * 1000 + s.id,
-                                              fault=SensorFaults(faults, clock, s.id) if faults else None)
+                                              fault=SensorFaults(faults, clock, s.id) if faults else None,
+                                              batch_source=self._batch(s.id, rng))
 
     def _source(self, sensor_id: int, rng: np.random.Generator):
         def frame(seq: int, t: float):
-            x, y, z, _ = self.truth(t)
-            return self.world.frame(sensor_id, np.array([x, y, z]), t, seq, rng)
+            return self._batch(sensor_id, rng)([seq], [t])[0]
 
         return frame
+
+    def _batch(self, sensor_id: int, rng: np.random.Generator):
+        def frames(seqs: list[int], times: list[float]):
+            positions = np.array([self.truth(t)[:3] for t in times])
+            return self.world.frame_list(sensor_id, positions, times, seqs, rng)
+
+        return frames
 
     @property
     def addresses(self) -> dict[int, tuple[str, int]]:

@@ -207,21 +207,30 @@ class CsiWorld:
 
     def frame(self, sensor_id: int, position: np.ndarray, t: float, seq: int,
               rng: np.random.Generator) -> CsiFrame | None:
-        """One packet for the UDP sensor servers; None when the packet is lost. Keeps the AGC loop's
-        memory per sensor between calls, as the chip does."""
-        out = self.frames(sensor_id, np.asarray(position, float)[None, :], np.array([t], float), rng,
-                          self._last_power.get(sensor_id))
+        """One packet for the UDP sensor servers; None when the packet is lost."""
+        return self.frame_list(sensor_id, np.asarray(position, float)[None, :], [t], [seq], rng)[0]
+
+    def frame_list(self, sensor_id: int, positions: np.ndarray, times, seqs, rng: np.random.Generator,
+                   ) -> list[CsiFrame | None]:
+        """Consecutive packets of one sensor as CsiFrames (None where lost), computed in one vectorised
+        call. Keeps the AGC loop's memory per sensor between calls, as the chip does."""
+        times = np.asarray(times, float)
+        out = self.frames(sensor_id, positions, times, rng, self._last_power.get(sensor_id))
         self._last_power[sensor_id] = float(out["last_power_dbm"])
-        if out["lost"][0]:
-            return None
         st = self._sensor(sensor_id)
-        return CsiFrame(
-            sensor_id=sensor_id, seq=int(seq), host_time=float(t),
-            timestamp=(int(round(t * 1e6)) + st.clock_offset_us) % 2**32,
-            rssi=int(out["rssi"][0]), noise_floor=int(out["noise_floor"][0]),
-            agc_gain=int(out["agc_gain"][0]), fft_gain=int(out["fft_gain"][0]), channel=self.channel,
-            secondary_channel=0, cwb=0, first_word_invalid=bool(out["first_word_invalid"][0]),
-            csi=out["csi"][0], raw=out["raw"][0], fmt=ESP_RADAR, compensated=False, mac=DRONE_MAC)
+        stamps = (np.rint(times * 1e6).astype(np.int64) + st.clock_offset_us) % 2**32
+        frames: list[CsiFrame | None] = []
+        for i, seq in enumerate(seqs):
+            if out["lost"][i]:
+                frames.append(None)
+                continue
+            frames.append(CsiFrame(
+                sensor_id=sensor_id, seq=int(seq), host_time=float(times[i]), timestamp=int(stamps[i]),
+                rssi=int(out["rssi"][i]), noise_floor=int(out["noise_floor"][i]),
+                agc_gain=int(out["agc_gain"][i]), fft_gain=int(out["fft_gain"][i]), channel=self.channel,
+                secondary_channel=0, cwb=0, first_word_invalid=bool(out["first_word_invalid"][i]),
+                csi=out["csi"][i], raw=out["raw"][i], fmt=ESP_RADAR, compensated=False, mac=DRONE_MAC))
+        return frames
 
     def _interference(self, x: np.ndarray, signal_mw: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Bursts of narrowband impulsive interference over a few consecutive packets."""
