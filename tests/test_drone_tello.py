@@ -129,7 +129,9 @@ def test_rc_is_clamped_plain_ints_without_reply_and_replies_stay_in_step(rig):
 
 def test_keepalive_only_after_5_s_of_silence(rig):
     drone, fake, clock = rig
+    n = len(fake.received)
     drone.send_rc(0, 0, 0, 0)
+    assert wait_for(lambda: len(fake.received) > n)  # the rc is on its way asynchronously: let it land
     n = len(fake.received)
     clock.jump(4.0)
     drone.keepalive()
