@@ -87,6 +87,7 @@ class MissionStats:
     tour_lower_bound_s: float = 0.0
     guard_interventions: int = 0
     stale_states: int = 0
+    frozen_frames: int = 0  # camera frames identical to the previous one (stalled video), ignored
     transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
     wall_s: float = 0.0
 
@@ -117,6 +118,7 @@ class Mission:
         self.waypoints: list[tuple[float, float, float]] = []
         self._t_state = 0.0
         self._last_frame_t = -math.inf
+        self._last_image: np.ndarray | None = None
         self._stale_since: float | None = None
         self._capture_id = 0
         self._resume_after_recover = State.NEXT
@@ -195,8 +197,15 @@ class Mission:
         frame = self.drone.frame() if vision else None
         image = None
         if frame is not None and frame.time > self._last_frame_t:
-            image, self._last_frame_t = frame.image, frame.time
-            self._last_vision_t = t
+            self._last_frame_t = frame.time
+            # A stalled video stream can hand out the same picture as a new frame; a real camera never
+            # repeats a frame pixel for pixel (sensor noise), so treat it as no image: a frozen fix would
+            # overrule the ToF height and fly the drone into the ceiling or the floor.
+            if self._last_image is not None and np.array_equal(frame.image, self._last_image):
+                self.stats.frozen_frames += 1
+            else:
+                image = self._last_image = frame.image
+                self._last_vision_t = t
         stale = st.age(t) > self.s.stale_state_s
         if stale:
             self.stats.stale_states += 1
@@ -511,6 +520,7 @@ class Mission:
             "capture_time_s": round(s.capture_time_s, 1), "tour_length_m": round(s.tour_length_m, 1),
             "tour_cost_s": round(s.tour_cost_s, 1), "tour_lower_bound_s": round(s.tour_lower_bound_s, 1),
             "guard_interventions": s.guard_interventions, "stale_states": s.stale_states,
+            "frozen_frames": s.frozen_frames,
             "label_error_xy_median_m": float(np.nanmedian(exy)),
             "label_error_xy_p95_m": float(np.nanpercentile(exy, 95)),
             "label_error_z_median_m": float(np.nanmedian(ez)), "label_error_z_p95_m": float(np.nanpercentile(ez, 95)),
