@@ -77,9 +77,10 @@ class Rig:
 
             plan = opts.faults
             camera = FloorCamera(grid.aruco, TELLO.intrinsics(), opts.seed)
-            self.drone = make_drone("sim", clock=self.clock, grid=grid, seed=opts.seed,
-                                    camera=FaultyCamera(camera, plan, self.clock) if plan else camera,
-                                    faults=(plan.drone if plan and plan.drone else None) or SimFaults())
+            drone = make_drone("sim", clock=self.clock, grid=grid, seed=opts.seed,
+                               camera=FaultyCamera(camera, plan, self.clock) if plan else camera,
+                               faults=(plan.drone if plan and plan.drone else None) or SimFaults())
+            self.drone = plan.wrap_drone(drone, self.clock) if plan else drone
             self.truth = self.drone.true_pose
             self.swap_battery = self.drone.swap_battery
         else:
