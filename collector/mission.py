@@ -145,17 +145,18 @@ class Mission:
         try:
             while self.state not in (State.DONE, State.ABORT):
                 handlers[self.state]()
-            self.writer.set_status("complete" if not self.remaining else "interrupted", stats=self.summary())
+            status = "complete" if not self.remaining else "interrupted"
+            self.writer.set_status(status, stats=_json_safe(self.summary()))
         except KeyboardInterrupt:
             self._transition(State.RETURN_LAND, "Ctrl-C: landing and saving")
             self._land_safely()
-            self.writer.set_status("interrupted", stats=self.summary())
+            self.writer.set_status("interrupted", stats=_json_safe(self.summary()))
             raise
         except BaseException as e:
             self._transition(State.ABORT, f"unhandled error: {type(e).__name__}: {e}")
             self._land_safely()
             try:
-                self.writer.set_status("aborted", error=f"{type(e).__name__}: {e}", stats=self.summary())
+                self.writer.set_status("aborted", error=f"{type(e).__name__}: {e}", stats=_json_safe(self.summary()))
             except Exception:  # the disk may be what failed; the captures already written are intact
                 log.exception("could not record the abort in meta.json")
             raise
@@ -525,3 +526,9 @@ class Mission:
             "label_error_xy_p95_m": float(np.nanpercentile(exy, 95)),
             "label_error_z_median_m": float(np.nanmedian(ez)), "label_error_z_p95_m": float(np.nanpercentile(ez, 95)),
         }
+
+
+def _json_safe(summary: dict) -> dict:
+    """meta.json is strict JSON: a segment without a labelled capture (a real flight has no truth, a resumed
+    complete run captures nothing) has NaN label errors, which must be written as null, not fail the write."""
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in summary.items()}
