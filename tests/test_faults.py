@@ -341,3 +341,17 @@ def test_sigkill_while_a_capture_is_written_then_resume(tmp_path, when):
     assert result.stats.points_done == N_TARGETS - 2
     assert not list(run_dir.rglob("*.tmp"))
     check_run(run_dir)
+
+
+def test_resume_of_a_finished_run_changes_nothing(tmp_path, fence):
+    """Nothing left to fly: take off, land, status stays complete (a segment with no labelled capture, as on a
+    real drone without simulator truth, used to crash writing NaN label errors into meta.json)."""
+    first = fly(tmp_path)
+    before = {p.name: p.stat().st_mtime_ns for p in (first.run_dir / "captures").iterdir()}
+    result = collect(CollectOptions(resume=first.run_dir, progress=False, rerun=False))
+    meta = json.loads((first.run_dir / "meta.json").read_text())
+    outcome("resume of a complete run", result)
+    assert result.stats.points_done == 0 and meta["status"] == "complete"
+    assert meta["status_info"]["stats"]["label_error_xy_median_m"] is None
+    assert {p.name: p.stat().st_mtime_ns for p in (first.run_dir / "captures").iterdir()} == before
+    check_run(first.run_dir)
