@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -10,8 +11,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from collector.csi import layout
+from collector.csi.columns import COLUMNS, STRING_COLUMNS
 from collector.csi.frame import CSI_TOOL, ESP_CSI, ESP_CSI_C6, ESP_RADAR, FORMATS, CsiFrame
-from collector.csi.parse import ParseOptions, detect_format, format_line, header, parse_line, parse_lines
+from collector.csi.parse import (
+    MAX_LINE_CHARS,
+    ParseOptions,
+    _parse_one,
+    detect_format,
+    format_line,
+    header,
+    parse_line,
+    parse_lines,
+    try_parse_line,
+)
+from collector.csi.radar_fast import parse_radar
+from collector.csi.write import _format_general
 
 FIXTURES = Path("/work/shared/fixtures/csi")
 HT40 = FIXTURES / "esp-csi_classic_ht40.csv"
@@ -149,3 +163,118 @@ def test_fuzz_never_crashes(lines: list) -> None:
     assert stats.parsed == len(batch) and stats.parsed + stats.skipped == len(lines)
     for line in lines:
         parse_line(line)
+
+
+# --------------------------------------------------------------------------------------------- esp-radar fast paths
+
+RADAR_INTS = [c for c in COLUMNS[ESP_RADAR] if c not in STRING_COLUMNS]
+
+
+def _same_frame(a: CsiFrame, b: CsiFrame) -> None:
+    """Field by field, types included (a Python int must not become a numpy scalar)."""
+    for f in dataclasses.fields(CsiFrame):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape, f.name
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        else:
+            assert type(x) is type(y) and x == y, (f.name, x, y)
+    for k in a.extra:
+        assert type(a.extra[k]) is type(b.extra[k]), k
+    assert list(a.extra) == list(b.extra)
+
+
+@st.composite
+def radar_lines(draw: st.DrawFn) -> str:
+    """A valid esp-radar line: every integer column random (some huge), 104 to 130 int8 values."""
+    ints = st.integers(-(10**20), 10**20) | st.integers(-300, 300)
+    cols = {c: draw(ints) for c in RADAR_INTS}
+    cols["secondary_channel"] = draw(st.integers(0, 2))
+    cols["first_word_invalid"] = draw(st.integers(0, 1))
+    values = draw(st.lists(st.integers(-128, 127), min_size=104, max_size=130))
+    cols |= {"type": "CSI_DATA", "taget": draw(st.sampled_from(["unknown", "x y"])), "mac": "1a:00:00:00:00:01"}
+    sep = draw(st.sampled_from([", ", ","]))
+    return ",".join(str(cols[c]) for c in COLUMNS[ESP_RADAR]) + ',"[' + sep.join(map(str, values)) + ']"'
+
+
+@st.composite
+def mutated(draw: st.DrawFn, line: str) -> str:
+    chars = st.sampled_from(list("0123456789-+, _[]\"\t\nx") + ["\x1c", "\u0663", "é"])
+    for _ in range(draw(st.integers(1, 4))):
+        i = draw(st.integers(0, len(line)))
+        op = draw(st.sampled_from(["insert", "delete", "replace", "cut", "pad"]))
+        if op == "insert":
+            line = line[:i] + draw(chars) + line[i:]
+        elif op == "delete":
+            line = line[:i] + line[i + 1:]
+        elif op == "replace":
+            line = line[:i] + draw(chars) + line[i + 1:]
+        elif op == "cut":
+            line = line[:i]
+        else:
+            line = draw(st.sampled_from([" ", "\n", "\r\n", "\x1c"])) + line + draw(st.sampled_from(["", "\n", " "]))
+    return line
+
+
+@settings(max_examples=300, deadline=None)
+@given(radar_lines(), st.booleans(), st.booleans())
+def test_radar_fast_path_matches_general_path(line: str, reversed_order: bool, as_bytes: bool) -> None:
+    opts = ParseOptions(reversed_radar=reversed_order)
+    general = _parse_one(line, None, 3, 1.25, opts)
+    fast = parse_radar(line.encode() if as_bytes else line, MAX_LINE_CHARS, 3, 1.25, opts)
+    assert isinstance(general, CsiFrame)
+    huge = any(abs(int(v)) >= 10**18 for v in line.partition('"[')[0].split(",")[6:-1])
+    if huge:  # np.fromstring saturates: the fast path must leave these to int()
+        assert fast is None
+    else:
+        _same_frame(fast, general)
+    _same_frame(parse_line(line, sensor_id=3, host_time=1.25, options=opts), general)
+
+
+@settings(max_examples=400, deadline=None)
+@given(radar_lines().flatmap(mutated))
+def test_radar_fast_path_on_mutated_lines(line: str) -> None:
+    """Both reject, or both give the same frame; a rejection keeps the general path's reason."""
+    opts = ParseOptions()
+    general = _parse_one(line, None, 0, 0.0, opts)
+    for given_line in (line, line.encode("utf-8", "surrogatepass")):
+        fast = parse_radar(given_line, MAX_LINE_CHARS, 0, 0.0, opts)
+        if fast is not None:
+            assert isinstance(general, CsiFrame), (line, general)
+            _same_frame(fast, general)
+        result = try_parse_line(given_line)
+        if isinstance(general, str):
+            assert result == general
+        else:
+            _same_frame(result, general)
+
+
+def test_radar_fast_path_edge_cases() -> None:
+    good = format_line(_frame(), ESP_RADAR)
+    assert parse_radar(good, MAX_LINE_CHARS, 0, 0.0, ParseOptions()) is not None
+    # np.fromstring reads these where int() does not, or int() reads them and fromstring does not: the fast
+    # path leaves them all to the general path
+    for bad, expected in (("-", "garbage"), (" ", "garbage"), ("- 5", "garbage"), ("1 2", "garbage"), ("1_0", 10),
+                          ("+5", 5)):
+        line = good.replace('"[', f'"[{bad}, ', 1)
+        assert parse_radar(line, MAX_LINE_CHARS, 0, 0.0, ParseOptions()) is None
+        result = try_parse_line(line)
+        assert result == expected if isinstance(expected, str) else result.raw[0] == expected
+    assert parse_radar(good.replace('"[', '"[ 007 , ', 1), MAX_LINE_CHARS, 0, 0.0, ParseOptions()).raw[0] == 7
+    assert try_parse_line(good.replace(",-57,", ",99999999999999999999,")).rssi == 99999999999999999999
+    assert try_parse_line(good + "\r\n").seq == 7 and try_parse_line(good.encode() + b"\n").seq == 7
+    assert try_parse_line(memoryview(good.encode())).seq == 7 and try_parse_line(bytearray(good.encode())).seq == 7
+
+
+@settings(max_examples=200, deadline=None)
+@given(radar_lines(), st.integers(0, 2**32), st.sampled_from([{}, {"len": 128}, {"log_timestamp": 5, "taget": "t"}]))
+def test_radar_writer_fast_path_matches_general(line: str, seq: int, extra: dict) -> None:
+    frame = parse_line(line)
+    if frame is None:
+        return  # a huge header value no CsiFrame of ours carries: not the writer's case
+    frame.extra = dict(frame.extra, **extra) if extra else {}
+    general = _format_general(frame, ESP_RADAR, ParseOptions(), seq)
+    assert format_line(frame, ESP_RADAR, seq=seq) == general
+    assert format_line(frame, ESP_RADAR) == _format_general(frame, ESP_RADAR, ParseOptions(), None)
+    back = parse_line(general)
+    assert back.seq == seq and np.array_equal(back.raw, frame.raw)

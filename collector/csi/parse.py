@@ -1,7 +1,8 @@
-"""One parser for the four ESP CSI line formats (REFERENCE.md section 2), and the writer back.
+"""One parser for the four ESP CSI line formats (REFERENCE.md section 2); the writer back is `write.py`.
 
-Two paths share the column tables and the subcarrier layout:
-- `parse_line`: one line (one UDP datagram) -> `CsiFrame` or None.
+Two paths share the column tables (`columns.py`) and the subcarrier layout:
+- `parse_line`: one line (one UDP datagram) -> `CsiFrame` or None. Well-formed esp-radar lines (what our
+  sensors send) take a fast path (`radar_fast.py`) that gives the same frame; anything else comes here.
 - `parse_lines`: many lines -> columnar `CsiBatch`. Lines are classified in one cheap Python pass, then parsed
   in chunks with pyarrow (metadata columns) and `np.fromstring` (the int8 data); a chunk that fails any check
   is re-parsed line by line with the `parse_line` core, so bad lines are counted exactly and never crash.
@@ -22,61 +23,31 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from collector.csi import layout
-from collector.csi.frame import CSI_TOOL, ESP_CSI, ESP_CSI_C6, ESP_RADAR, FORMATS, N_LLTF, CsiFrame
+from collector.csi.columns import (
+    COLUMNS,
+    DEFAULTS,
+    FLOAT_COLUMNS,
+    FRAME_COLUMNS,
+    HEADERS,
+    INT_FIELDS,
+    STRING_COLUMNS,
+    ParseOptions,
+    check_format,
+)
+from collector.csi.columns import header as header  # re-exported: the tables moved to columns.py
+from collector.csi.frame import CSI_TOOL, ESP_CSI_C6, ESP_RADAR, FORMATS, N_LLTF, CsiFrame
+from collector.csi.radar_fast import parse_radar
+from collector.csi.write import format_line as format_line  # re-exported: the writer moved to write.py
 
 MAX_LINE_CHARS = 8192  # the longest real line (HT40 STBC, 612 values) is about 3,500 characters
 CHUNK_LINES = 16384
 
-# Canonical column names (CsiFrame field names where a column maps onto one), data column excluded.
-COLUMNS: dict[str, tuple[str, ...]] = {
-    ESP_RADAR: (
-        "type seq log_timestamp taget_seq taget mac rssi rate sig_mode mcs cwb smoothing not_sounding aggregation "
-        "stbc fec_coding sgi noise_floor ampdu_cnt channel secondary_channel timestamp ant sig_len rx_state "
-        "agc_gain fft_gain len first_word_invalid"
-    ).split(),
-    ESP_CSI: (
-        "type seq mac rssi rate sig_mode mcs cwb smoothing not_sounding aggregation stbc fec_coding sgi noise_floor "
-        "ampdu_cnt channel secondary_channel timestamp ant sig_len rx_state len first_word_invalid"
-    ).split(),
-    ESP_CSI_C6: (
-        "type seq mac rssi rate noise_floor fft_gain agc_gain channel timestamp sig_len rx_state len first_word_invalid"
-    ).split(),
-    CSI_TOOL: (
-        "type role mac rssi rate sig_mode mcs cwb smoothing not_sounding aggregation stbc fec_coding sgi noise_floor "
-        "ampdu_cnt channel secondary_channel timestamp ant sig_len rx_state real_time_set real_timestamp len"
-    ).split(),
-}
-HEADERS: dict[str, str] = {
-    ESP_RADAR: "type,seq,timestamp,taget_seq,taget,mac,rssi,rate,sig_mode,mcs,cwb,smoothing,not_sounding,aggregation,"
-    "stbc,fec_coding,sgi,noise_floor,ampdu_cnt,channel_primary,channel_secondary,local_timestamp,ant,sig_len,"
-    "rx_state,agc_gain,fft_gain,len,first_word_invalid,data",
-    ESP_CSI: "type,id,mac,rssi,rate,sig_mode,mcs,bandwidth,smoothing,not_sounding,aggregation,stbc,fec_coding,sgi,"
-    "noise_floor,ampdu_cnt,channel,secondary_channel,local_timestamp,ant,sig_len,rx_state,len,first_word,data",
-    ESP_CSI_C6: "type,seq,mac,rssi,rate,noise_floor,fft_gain,agc_gain,channel,local_timestamp,sig_len,rx_state,len,"
-    "first_word,data",
-    CSI_TOOL: "type,role,mac,rssi,rate,sig_mode,mcs,bandwidth,smoothing,not_sounding,aggregation,stbc,fec_coding,sgi,"
-    "noise_floor,ampdu_cnt,channel,secondary_channel,local_timestamp,ant,sig_len,rx_state,real_time_set,"
-    "real_timestamp,len,CSI_DATA",
-}
-STRING_COLUMNS = {"type", "taget", "mac", "role"}
-FLOAT_COLUMNS = {"real_timestamp"}
-INT_FIELDS = (
-    "seq", "timestamp", "rssi", "noise_floor", "channel", "secondary_channel", "cwb", "rate", "sig_mode", "mcs",
-)
-FRAME_COLUMNS = set(INT_FIELDS) | {"agc_gain", "fft_gain", "first_word_invalid", "mac", "type"}
-_DEFAULTS = {"seq": -1, "secondary_channel": 0, "cwb": 0, "rate": 11, "sig_mode": 0, "mcs": 0}
 # (number of columns before the data, data quoted) -> format
 _BY_SHAPE = {(len(c), f != CSI_TOOL): f for f, c in COLUMNS.items()}
 _HEADER_SHAPE = {len(h.split(",")): f for f, h in HEADERS.items()}
 
 TRUNCATED, GARBAGE = "truncated", "garbage"
-
-
-@dataclass
-class ParseOptions:
-    reversed_radar: bool = False  # esp-radar data in the older order (+1..+26 first)
-    csi_tool_first_word_invalid: bool = True  # ESP32-CSI-Tool prints no flag; classic ESP32 always has it
-    compensated: bool = False  # the sensor already multiplied in its gain compensation
+_DEFAULT_OPTIONS = ParseOptions()  # read only
 
 
 @dataclass
@@ -107,11 +78,6 @@ def detect_format(line: str | bytes) -> str | None:
         return None
     head, _, _ = line.partition("[")
     return _BY_SHAPE.get((head.count(","), head.endswith('"')))
-
-
-def header(fmt: str) -> str:
-    _check_format(fmt)
-    return HEADERS[fmt]
 
 
 # --------------------------------------------------------------------------------------------- layout
@@ -182,7 +148,7 @@ def _parse_one(line: str, fmt: str | None, sensor_id: int, host_time: float, opt
     fwi = bool(cols["first_word_invalid"]) if "first_word_invalid" in cols else opts.csi_tool_first_word_invalid
     extra = {k: v for k, v in cols.items() if k not in FRAME_COLUMNS}
     return CsiFrame(
-        sensor_id=sensor_id, host_time=host_time, **{k: int(cols.get(k, _DEFAULTS.get(k, 0))) for k in INT_FIELDS},
+        sensor_id=sensor_id, host_time=host_time, **{k: int(cols.get(k, DEFAULTS.get(k, 0))) for k in INT_FIELDS},
         agc_gain=int(cols["agc_gain"]) if "agc_gain" in cols else None,
         fft_gain=int(cols["fft_gain"]) if "fft_gain" in cols else None,
         first_word_invalid=fwi, csi=_lltf(values, entries, mask if fwi else None), raw=values.astype(np.int8),
@@ -196,13 +162,18 @@ def try_parse_line(
 ) -> CsiFrame | str:
     """Like `parse_line`, but says why a line was skipped: a ParseStats field name ("not_csi", "garbage", ...)."""
     if fmt is not None:
-        _check_format(fmt)
+        check_format(fmt)
+    opts = options or _DEFAULT_OPTIONS
+    if fmt is None or fmt == ESP_RADAR:
+        frame = parse_radar(line, MAX_LINE_CHARS, sensor_id, host_time, opts)
+        if frame is not None:
+            return frame
     if isinstance(line, bytes | bytearray | memoryview):
         try:
             line = bytes(line).decode("utf-8")
         except UnicodeDecodeError:
             return "non_utf8"
-    return _parse_one(line, fmt, sensor_id, host_time, options or ParseOptions())
+    return _parse_one(line, fmt, sensor_id, host_time, opts)
 
 
 def parse_line(
@@ -212,11 +183,6 @@ def parse_line(
     """One CSI line (or UDP datagram) -> CsiFrame; None when it is not a valid CSI line."""
     result = try_parse_line(line, fmt, sensor_id, host_time, options)
     return None if isinstance(result, str) else result
-
-
-def _check_format(fmt: str) -> None:
-    if fmt not in FORMATS:
-        raise ValueError(f"unknown CSI format {fmt!r}; expected one of {FORMATS}")
 
 
 # --------------------------------------------------------------------------------------------- batch
@@ -386,7 +352,7 @@ def _parse_chunk(fmt: str, text: bytes, n: int, sensor_id: int, opts: ParseOptio
         part = _lltf(raw[rows], entries, None)
         part[np.ix_(fwi[rows], mask)] = complex(np.nan, np.nan)
         csi[rows] = part
-    out = {k: cols[k] if k in cols else np.full(n, _DEFAULTS.get(k, 0), np.int64) for k in INT_FIELDS}
+    out = {k: cols[k] if k in cols else np.full(n, DEFAULTS.get(k, 0), np.int64) for k in INT_FIELDS}
     for k in ("agc_gain", "fft_gain"):
         out[k] = cols[k].astype(np.float64) if k in cols else np.full(n, np.nan)
     out.update(
@@ -519,7 +485,7 @@ def parse_lines(
     GIL); default 1, as the gain is unmeasured on a shared machine.
     """
     if fmt is not None:
-        _check_format(fmt)
+        check_format(fmt)
     opts = options or ParseOptions()
     if isinstance(lines, str):
         lines = lines.splitlines()
@@ -554,55 +520,3 @@ def parse_lines(
             setattr(stats, f.name, getattr(stats, f.name) + getattr(st, f.name))
         parts += pt
     return _concat(parts), stats
-
-
-# --------------------------------------------------------------------------------------------- writer
-
-
-def _printed_values(frame: CsiFrame, fmt: str, opts: ParseOptions) -> tuple[np.ndarray, int]:
-    """(int8 data to print, `len` column). Same format: the raw data as printed; else rebuilt from `csi`."""
-    if frame.fmt == fmt and frame.raw.size:
-        return frame.raw.astype(np.int8), int(frame.extra.get("len", frame.raw.size))
-    csi = np.nan_to_num(frame.csi.astype(np.complex128), nan=0.0)
-    real = np.clip(np.round(csi.real), -128, 127).astype(np.int8)
-    imag = np.clip(np.round(csi.imag), -128, 127).astype(np.int8)
-    if fmt == ESP_RADAR:
-        values = np.zeros(2 * N_LLTF, np.int8)
-        entries = layout.filtered_order(opts.reversed_radar)
-    else:
-        chip = layout.ESP32C6 if fmt == ESP_CSI_C6 else layout.ESP32
-        values = np.zeros(layout.SHORTEST_BUFFER_BYTES[chip], np.int8)
-        entries = layout.lltf_entries(frame.secondary_channel if chip == layout.ESP32 else 0, chip)
-    values[2 * entries], values[2 * entries + 1] = imag, real
-    return values, values.size
-
-
-def format_line(frame: CsiFrame, fmt: str, options: ParseOptions | None = None) -> str:
-    """One line of `fmt` (no newline). Formats 2-4 get a full raw buffer with the LLTF at its offsets."""
-    _check_format(fmt)
-    opts = options or ParseOptions()
-    values, length = _printed_values(frame, fmt, opts)
-    fwi = frame.first_word_invalid
-    if not (frame.fmt == fmt and frame.raw.size):  # rebuilt: flag only what is really missing where it lands
-        chip = layout.ESP32C6 if fmt == ESP_CSI_C6 else layout.ESP32
-        mask = layout.first_word_mask(frame.secondary_channel if chip == layout.ESP32 else 0, chip)
-        fwi = fwi and bool(np.isnan(frame.csi[mask]).any())
-    special = {
-        "type": "CSI_DATA", "len": length, "first_word_invalid": int(fwi),
-        "agc_gain": frame.agc_gain or 0, "fft_gain": frame.fft_gain or 0, "mac": frame.mac,
-        "log_timestamp": frame.timestamp // 1000, "taget": "unknown", "role": "PASSIVE",
-        "real_timestamp": f"{frame.host_time:.6f}",
-    }
-    fields = []
-    for name in COLUMNS[fmt]:
-        if name in frame.extra and name not in ("len", "type"):
-            fields.append(str(frame.extra[name]))
-        elif name in special:
-            fields.append(str(special[name]))
-        else:
-            fields.append(str(getattr(frame, name, 0)))
-    if fmt == CSI_TOOL:
-        data = "[" + " ".join(map(str, values.tolist())) + " ]"
-    else:
-        data = '"[' + (", " if fmt == ESP_RADAR else ",").join(map(str, values.tolist())) + ']"'
-    return ",".join(fields) + "," + data

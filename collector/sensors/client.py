@@ -128,14 +128,19 @@ class SensorClient:
             if frame is None:
                 st.bad += 1
                 return
-            seen = cap.seen.setdefault(sid, set())
-            if frame.seq in seen:
+            seq = frame.seq
+            seen = cap.seen.get(sid)
+            if seen is None:
+                seen = cap.seen[sid] = set()
+            elif seq in seen:
                 st.duplicates += 1
                 return
-            if sid in cap.last_seq and frame.seq < cap.last_seq[sid]:
+            last = cap.last_seq.get(sid)
+            if last is None or seq > last:
+                cap.last_seq[sid] = seq
+            elif seq < last:
                 st.reordered += 1
-            cap.last_seq[sid] = max(frame.seq, cap.last_seq.get(sid, frame.seq))
-            seen.add(frame.seq)
+            seen.add(seq)
             st.frames += 1
             cap.frames[sid].append(frame)
 

@@ -9,7 +9,6 @@ radio). A `fault` object may rewrite what goes out: `fault.outgoing(payload, seq
 
 from __future__ import annotations
 
-import dataclasses
 import random
 import socket
 import threading
@@ -18,7 +17,7 @@ from typing import Any
 
 from collector.clock import Clock
 from collector.csi.frame import ESP_RADAR, CsiFrame
-from collector.csi.parse import format_line
+from collector.csi.write import format_line
 from collector.sensors import protocol as p
 
 FrameSource = Callable[[int, float], CsiFrame]
@@ -147,17 +146,20 @@ class SensorServer:
                 self.clock.leave(token)
 
     def _send_frame(self, addr: tuple[str, int], frame: CsiFrame, seq: int) -> None:
-        """The one send path for CSI frames: sequence number, loss and fault injection."""
-        frame = dataclasses.replace(frame, seq=seq, sensor_id=self.sensor_id)
-        payloads = [format_line(frame, ESP_RADAR).encode("ascii")]
-        if self.fault is not None:
-            payloads = list(self.fault.outgoing(payloads[0], seq))
+        """The one send path for CSI frames: sequence number, loss and fault injection.
+
+        The line carries `seq` in place of `frame.seq` (no copy of the frame: ~900k of these per simulated
+        mission); the sensor id is not on the wire, the receiver knows it from the address.
+        """
+        payload = format_line(frame, ESP_RADAR, seq=seq).encode("ascii")
+        payloads = (payload,) if self.fault is None else self.fault.outgoing(payload, seq)
         if self.loss and self._rng.random() < self.loss:
             self.dropped += 1
             return
+        sendto = self._sock.sendto
         for payload in payloads:
             try:
-                self._sock.sendto(payload, addr)
+                sendto(payload, addr)
                 self.sent_datagrams += 1
             except OSError:
                 return
