@@ -115,6 +115,7 @@ class Trained:
     best_epoch: int = 0
     wall_time_s: float = 0.0
     n_train: int = 0
+    meta: dict = field(default_factory=dict)  # plain types: preprocessing, sensor ids, subcarriers, data
 
     def _batches(self, X: np.ndarray, mask: np.ndarray):
         X, mask = _check_inputs(X, mask, None, "X", self.model.n_sensors, self.model.f)
@@ -285,7 +286,7 @@ def save_checkpoint(trained: Trained, path: str | os.PathLike) -> Path:
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "kind": trained.kind,
         "model_settings": dict(trained.model.settings), "config": dataclasses.asdict(trained.config),
         "state_dict": trained.model.state_dict(), "history": trained.history, "best_epoch": trained.best_epoch,
-        "wall_time_s": trained.wall_time_s, "n_train": trained.n_train,
+        "wall_time_s": trained.wall_time_s, "n_train": trained.n_train, "meta": trained.meta,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
@@ -326,4 +327,4 @@ def load_checkpoint(path: str | os.PathLike) -> Trained:
     model.eval()
     return Trained(kind=kind, model=model, config=config, history=list(payload.get("history", [])),
                    best_epoch=int(payload.get("best_epoch", 0)), wall_time_s=float(payload.get("wall_time_s", 0.0)),
-                   n_train=int(payload.get("n_train", 0)))
+                   n_train=int(payload.get("n_train", 0)), meta=dict(payload.get("meta", {})))

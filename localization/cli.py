@@ -1,0 +1,249 @@
+"""`localize`: train, evaluate and serve CSI localization models on CiUAV recordings.
+
+    localize evaluate [--train RUN_DIR...] [--test RUN_DIR...] [--models NAME,...] [--seeds N] [--out REPORT_DIR]
+    localize train [--train RUN_DIR...] [--model NAME] --out MODEL_FILE
+    localize predict --model MODEL_FILE --runs RUN_DIR... --out PREDICTIONS.csv
+    localize live --model MODEL_FILE [--duration SECONDS]
+    localize import npy --data D.npy --labels L.npy --out RUN_DIR
+    localize import esp-csi FILE... --position X,Y,Z [--sensor ID] [--session N] --out RUN_DIR
+    localize simulate --grid GRID.yaml --session N --out DIR   (a run straight from the simulated world)
+
+Without --train, the runs under ./recordings/ are used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from collector.recording import META_NAME, RecordingError
+from localization.dataset import DatasetSettings, load_dataset
+from localization.models import zoo
+from localization.train import CheckpointError
+
+RECORDINGS = Path("recordings")
+
+
+def find_runs(root: Path = RECORDINGS) -> list[Path]:
+    """Run folders under root that hold at least one finished capture."""
+    runs = []
+    for meta in sorted(root.glob(f"*/{META_NAME}")):
+        try:
+            if json.loads(meta.read_text())["progress"]["done"]:
+                runs.append(meta.parent)
+        except (OSError, ValueError, KeyError, TypeError):
+            logging.warning("skipping %s: unreadable meta.json", meta.parent)
+    return runs
+
+
+def _runs_or_default(runs: list[Path] | None, what: str) -> list[Path]:
+    if runs:
+        return runs
+    found = find_runs()
+    if not found:
+        raise SystemExit(f"localize {what}: no recordings under ./{RECORDINGS}/: record some with "
+                         f"`collect --grid grids/5x5.yaml --session N` (or `make evaluate`), or pass --train RUN_DIR")
+    return found
+
+
+def cmd_evaluate(a: argparse.Namespace) -> int:
+    from localization.evaluate import EvalSettings, run_experiments, write_report
+    from localization.train import TrainConfig
+
+    train = _runs_or_default(a.train, "evaluate")
+    models = tuple(m.strip() for m in a.models.split(",")) if a.models else zoo.ALL_MODELS
+    for m in models:
+        zoo.make(m)  # unknown names fail now, not after an hour of training
+    exps = tuple(a.experiments.split(",")) if a.experiments else EvalSettings.experiments
+    cfg = TrainConfig.paper(progress=False) if a.paper else TrainConfig(progress=False)
+    s = EvalSettings(models=models, seeds=a.seeds, experiments=exps, train_config=cfg,
+                     max_train=None if a.full else a.max_train, max_test=None if a.full else a.max_test,
+                     side_seeds=a.side_seeds)
+    t0 = time.perf_counter()
+    results = run_experiments(train, a.test, s, log=lambda m: print(m, flush=True))
+    report = write_report(results, a.out)
+    print(f"report: {report} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+def cmd_train(a: argparse.Namespace) -> int:
+    from localization.splits import validation_split
+    from localization.train import TrainConfig, save_checkpoint, train_model
+
+    if a.model not in zoo.NEURAL and zoo.ALIASES.get(a.model) not in zoo.NEURAL:
+        raise SystemExit(f"localize train: --model {a.model!r}: only neural models can be saved "
+                         f"({', '.join(zoo.NEURAL)}); `localize evaluate --models` runs the others")
+    runs = _runs_or_default(a.train, "train")
+    settings = DatasetSettings()
+    ds = load_dataset(runs, settings)
+    if len(ds) == 0:
+        raise SystemExit(f"localize train: no samples in {', '.join(map(str, runs))}")
+    tr, va = validation_split(ds, np.arange(len(ds)))
+    cfg = TrainConfig.paper(seed=a.seed) if a.paper else TrainConfig(seed=a.seed)
+    kind = zoo.ALIASES.get(a.model, a.model)
+    trained = train_model(kind, ds.X[tr], ds.mask[tr], ds.y[tr], ds.X[va], ds.mask[va], ds.y[va], cfg)
+    trained.meta = {"sensor_ids": list(ds.sensor_ids), "subcarriers": list(ds.subcarriers),
+                    "preprocess": asdict(settings.preprocess), "train_runs": [str(r) for r in runs],
+                    "rate_hz": float(ds.info.get("rate_hz", 50.0)), "n_val": int(len(va))}
+    path = save_checkpoint(trained, a.out)
+    weights = trained.sensor_weights()
+    print(f"model {kind} trained on {len(tr)} samples ({trained.wall_time_s:.0f} s, best epoch {trained.best_epoch}), "
+          f"saved to {path}" + (f"; sensor weights {np.round(weights, 3).tolist()}" if weights is not None else ""))
+    return 0
+
+
+def cmd_predict(a: argparse.Namespace) -> int:
+    from localization.metrics import localization_metrics
+    from localization.signal import Preprocess
+    from localization.train import load_checkpoint
+
+    trained = load_checkpoint(a.model)
+    pre = Preprocess(**trained.meta.get("preprocess", {}))
+    settings = DatasetSettings(preprocess=pre, sensors=tuple(trained.meta.get("sensor_ids", [])) or None)
+    ds = load_dataset(a.runs, settings)
+    pred = trained.predict(ds.X, ds.mask)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    with open(a.out, "w") as f:
+        f.write("run,session,point_id,t,x,y,z,label_x,label_y,label_z,sensors\n")
+        for i in range(len(ds)):
+            used = "+".join(str(s) for s, m in zip(ds.sensor_ids, ds.mask[i], strict=True) if m)
+            f.write(f"{ds.run_dirs[ds.run[i]]},{ds.session[i]},{ds.point_id[i]},{ds.t[i]:.4f},"
+                    f"{pred[i, 0]:.4f},{pred[i, 1]:.4f},{pred[i, 2]:.4f},"
+                    f"{ds.y[i, 0]:.4f},{ds.y[i, 1]:.4f},{ds.y[i, 2]:.4f},{used}\n")
+    m = localization_metrics(ds.y, pred)
+    print(f"{len(ds)} positions written to {a.out}; against the labels: mean error {m['mean_error_m']:.3f} m, "
+          f"median {m['median_error_m']:.3f} m")
+    return 0
+
+
+def cmd_live(a: argparse.Namespace) -> int:
+    from localization.live import run_live
+
+    stats = run_live(a.model, duration_s=a.duration, hardware=a.hardware, rerun_path=a.rerun, viewer=a.viewer,
+                     seed=a.seed, session=a.session)
+    print(json.dumps({"event": "summary", **{k: v for k, v in vars(stats).items() if not k.startswith("_")}},
+                     default=str), file=sys.stderr)
+    return 0
+
+
+def cmd_import(a: argparse.Namespace) -> int:
+    from localization import importers
+
+    if a.source == "npy":
+        run = importers.import_npy(a.data, a.labels, a.out, session=a.session)
+    else:
+        try:
+            pos = tuple(float(v) for v in a.position.split(","))
+            if len(pos) != 3:
+                raise ValueError
+        except ValueError:
+            raise SystemExit(f"localize import esp-csi: --position must be X,Y,Z in metres, "
+                             f"got {a.position!r}") from None
+        run = importers.import_esp_csi(a.files, pos, a.out, sensor=a.sensor, session=a.session)
+    print(importers.imported_summary(run))
+    print(run)
+    return 0
+
+
+def cmd_simulate(a: argparse.Namespace) -> int:
+    from collector.grid import load_grid
+    from collector.sim.direct import simulate_run
+
+    run = simulate_run(load_grid(a.grid), a.out, session=a.session, seed=a.seed, frames=a.frames, name=a.name)
+    print(run)
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="localize", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("evaluate", help="run the paper's experiments and write a report folder")
+    e.add_argument("--train", type=Path, nargs="+", help="training runs (default: every run under recordings/)")
+    e.add_argument("--test", type=Path, nargs="+", help="test runs (default: session split of the training runs)")
+    e.add_argument("--models", help=f"comma-separated (default: {','.join(zoo.ALL_MODELS)})")
+    e.add_argument("--experiments",
+                   help="comma-separated subset of: models,ablation,train_share,sensors,held_out_points")
+    e.add_argument("--seeds", type=int, default=3, help="seeds for the headline experiment (default 3)")
+    e.add_argument("--side-seeds", type=int, default=1, help="seeds for experiments 2-5 (default 1)")
+    e.add_argument("--max-train", type=int, default=10_000, help="subsample training to N samples (paper: 10,000)")
+    e.add_argument("--max-test", type=int, default=10_000, help="subsample the test set to N samples")
+    e.add_argument("--full", action="store_true", help="use every sample (no subsampling)")
+    e.add_argument("--paper", action="store_true", help="the paper's training preset (Adam 1e-4, batch 32, 400 epochs)")
+    e.add_argument("--out", type=Path, default=Path("reports/latest"), help="report folder (default reports/latest)")
+    e.set_defaults(func=cmd_evaluate)
+
+    t = sub.add_parser("train", help="train one neural model and save a checkpoint")
+    t.add_argument("--train", type=Path, nargs="+", help="training runs (default: every run under recordings/)")
+    t.add_argument("--model", default="sis-mobilenet", help="sis-mobilenet (default), sis-resnet, sis-inception, ...")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--paper", action="store_true", help="the paper's training preset")
+    t.add_argument("--out", type=Path, required=True, help="checkpoint file (.pt)")
+    t.set_defaults(func=cmd_train)
+
+    pr = sub.add_parser("predict", help="positions for the frames of recorded runs")
+    pr.add_argument("--model", type=Path, required=True)
+    pr.add_argument("--runs", type=Path, nargs="+", required=True)
+    pr.add_argument("--out", type=Path, required=True, help="CSV file")
+    pr.set_defaults(func=cmd_predict)
+
+    lv = sub.add_parser("live", help="localize the drone live from the sensors' CSI (simulated by default)")
+    lv.add_argument("--model", type=Path, required=True)
+    lv.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C)")
+    lv.add_argument("--hardware", type=Path, help="real sensors, see docs/hardware.example.yaml")
+    lv.add_argument("--rerun", type=Path, help="also write positions to this .rrd file")
+    lv.add_argument("--viewer", action="store_true", help="show positions in a live Rerun viewer")
+    lv.add_argument("--seed", type=int, default=0)
+    lv.add_argument("--session", type=int, default=0)
+    lv.set_defaults(func=cmd_live)
+
+    im = sub.add_parser("import", help="turn outside data into a CiUAV recording")
+    isub = im.add_subparsers(dest="source", required=True)
+    npy = isub.add_parser("npy", help="the CiUAV authors' published *_data.npy / *_label.npy")
+    npy.add_argument("--data", type=Path, required=True)
+    npy.add_argument("--labels", type=Path, required=True)
+    npy.add_argument("--session", type=int, default=0)
+    npy.add_argument("--out", type=Path, required=True, help="run folder to create")
+    npy.set_defaults(func=cmd_import)
+    esp = isub.add_parser("esp-csi", help="esp-csi / esp-radar / ESP32-CSI-Tool logs, one sensor and position per file")
+    esp.add_argument("files", type=Path, nargs="+")
+    esp.add_argument("--position", required=True, help="X,Y,Z of the drone (metres, room frame)")
+    esp.add_argument("--sensor", type=int, help="sensor id (default: 1, 2, 3 by file order)")
+    esp.add_argument("--session", type=int, default=0)
+    esp.add_argument("--out", type=Path, required=True, help="run folder (created, or added to)")
+    esp.set_defaults(func=cmd_import)
+
+    sm = sub.add_parser("simulate", help="write a run straight from the simulated world (no flight)")
+    sm.add_argument("--grid", type=Path, required=True)
+    sm.add_argument("--session", type=int, default=0)
+    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--frames", type=int, help="frames per point and sensor (default: the grid's)")
+    sm.add_argument("--name", help="run folder name")
+    sm.add_argument("--out", type=Path, default=RECORDINGS)
+    sm.set_defaults(func=cmd_simulate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        return args.func(args)
+    except (RecordingError, CheckpointError) as e:
+        print(f"localize: error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"localize: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
