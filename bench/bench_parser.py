@@ -1,9 +1,12 @@
 """Parser and transport throughput: `python bench/bench_parser.py` (prints figures; not a test).
 
+- the per-datagram path a simulated mission runs ~900k times: `format_line` and `parse_line` of one esp-radar
+  frame as the simulated sensors make it (104 int8 values), in us per frame of thread CPU time;
+- frames/s through SensorClient from three SensorServers on 127.0.0.1 with a lockstep SimClock (wall, and per
+  CPU second of the process: all of it runs in one process, as in a mission);
 - lines/s of `parse_lines` on the real fixtures, and on 1,000,000 simulated lines per format (made with
-  format_line), side by side with `csiread.ESP32` on the same ESP32-CSI-Tool lines (csiread reads a file);
-- frames/s through SensorClient from three SensorServers on 127.0.0.1 with a lockstep SimClock.
-Best of `--repeat` runs, since the machine may be shared.
+  format_line), side by side with `csiread.ESP32` on the same ESP32-CSI-Tool lines (csiread reads a file).
+Best of `--repeat` runs, since the machine may be shared. `--datagram-only` skips the batch figures.
 """
 
 from __future__ import annotations
@@ -19,8 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from collector.clock import SimClock  # noqa: E402
-from collector.csi.frame import CSI_TOOL, FORMATS, CsiFrame  # noqa: E402
-from collector.csi.parse import format_line, parse_lines  # noqa: E402
+from collector.csi.frame import CSI_TOOL, ESP_RADAR, FORMATS, CsiFrame  # noqa: E402
+from collector.csi.parse import format_line, parse_line, parse_lines  # noqa: E402
 from collector.sensors.client import SensorClient  # noqa: E402
 from collector.sensors.server import SensorServer  # noqa: E402
 
@@ -65,37 +68,69 @@ def csiread_rate(lines: list[str], repeat: int) -> float | None:
         Path(path).unlink()
 
 
-def udp_rate(n: int) -> float:
+def radar_frame(seq: int) -> CsiFrame:
+    """An esp-radar frame shaped like the simulated sensors' (collector/sim/world.py `frame_list`)."""
+    rng = np.random.default_rng(seq % 64)
+    raw = rng.integers(-90, 90, 104).astype(np.int8)
+    return CsiFrame(sensor_id=1, seq=seq, host_time=seq / 50, timestamp=(1_700_000_000 + seq * 20_000) % 2**32,
+                    rssi=-57, noise_floor=-96, agc_gain=40, fft_gain=-20, channel=11, secondary_channel=0, cwb=0,
+                    first_word_invalid=bool(seq % 2), csi=np.zeros(52, np.complex64), raw=raw, fmt=ESP_RADAR,
+                    mac="1a:00:00:00:00:01")
+
+
+def cpu_us(fn, n: int, repeat: int) -> float:
+    """Best thread-CPU microseconds per call (wall time is meaningless on a shared 2-core machine)."""
+    best_s = float("inf")
+    for _ in range(repeat):
+        t = time.thread_time()
+        for _ in range(n):
+            fn()
+        best_s = min(best_s, time.thread_time() - t)
+    return best_s / n * 1e6
+
+
+def udp_rate(n: int) -> tuple[float, float]:
+    """(frames/s wall, frames per process-CPU second) through one SensorClient from three SensorServers."""
     clock = SimClock()
-    servers = {sid: SensorServer(sid, lambda seq, t: sim_frame(seq), clock) for sid in (1, 2, 3)}
+    frames = [radar_frame(k) for k in range(64)]  # made once: the figure is the transport's, not the source's
+    servers = {sid: SensorServer(sid, lambda seq, t: frames[seq % 64], clock) for sid in (1, 2, 3)}
     client = SensorClient({sid: s.address for sid, s in servers.items()}, clock)
     try:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         result = client.capture("bench", n, 50.0, timeout_s=n / 50.0 + 10)
-        dt = time.perf_counter() - t
-        return sum(st.frames for st in result.stats.values()) / dt
+        dt, dc = time.perf_counter() - t, time.process_time() - c
+        frames = sum(st.frames for st in result.stats.values())
+        return frames / dt, frames / dc
     finally:
         client.close()
         for s in servers.values():
             s.close()
 
 
-_SIM = simulated_lines(CSI_TOOL, 1)
-
-
-def sim_frame(seq: int) -> CsiFrame:
-    from collector.csi.parse import parse_line
-    frame = parse_line(_SIM[0])
-    frame.agc_gain, frame.fft_gain = 57, -55
-    return frame
+def datagram_figures(repeat: int, udp_frames: int) -> None:
+    frames = [radar_frame(k) for k in range(8)]
+    datagrams = [format_line(f, ESP_RADAR).encode("ascii") for f in frames]
+    fmt_us = min(cpu_us(lambda f=f: format_line(f, ESP_RADAR), 5000, repeat) for f in frames[:2])
+    parse_us = min(cpu_us(lambda d=d: parse_line(d, sensor_id=1, host_time=0.5), 5000, repeat) for d in datagrams[:2])
+    print("per datagram (esp-radar, 104 values; thread CPU time):")
+    print(f"  format us/frame           {fmt_us:8.2f}")
+    print(f"  parse_line us/frame       {parse_us:8.2f}")
+    wall, per_cpu = max(udp_rate(udp_frames) for _ in range(repeat))
+    print(f"  UDP frames/s through the client (3 sensors x {udp_frames} frames, SimClock lockstep): "
+          f"{wall:,.0f} wall, {per_cpu:,.0f} per process-CPU second")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lines", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--udp-frames", type=int, default=500)
+    ap.add_argument("--udp-frames", type=int, default=2000)
+    ap.add_argument("--datagram-only", action="store_true", help="only the per-datagram and UDP figures")
     args = ap.parse_args()
+
+    datagram_figures(args.repeat, args.udp_frames)
+    if args.datagram_only:
+        return
 
     print("real fixtures (lines/s, parse_lines):")
     for path in sorted(FIXTURES.glob("*.csv")):
@@ -124,9 +159,6 @@ def main() -> None:
             extra = f"   csiread.ESP32 {cr:,.0f} lines/s, ratio {rate / cr:.2f}x"
         print(f"  {fmt:12s} {rate:>12,.0f} lines/s{extra}")
         del lines
-
-    print(f"\nUDP: 3 SensorServers -> SensorClient, {args.udp_frames} frames each, SimClock lockstep:")
-    print(f"  {udp_rate(args.udp_frames):,.0f} frames/s received (all sensors together)")
 
 
 if __name__ == "__main__":

@@ -181,6 +181,10 @@ def parse_line(
     options: ParseOptions | None = None,
 ) -> CsiFrame | None:
     """One CSI line (or UDP datagram) -> CsiFrame; None when it is not a valid CSI line."""
+    if fmt is None or fmt == ESP_RADAR:  # the common case first, without the wrapper's checks
+        frame = parse_radar(line, MAX_LINE_CHARS, sensor_id, host_time, options or _DEFAULT_OPTIONS)
+        if frame is not None:
+            return frame
     result = try_parse_line(line, fmt, sensor_id, host_time, options)
     return None if isinstance(result, str) else result
 
