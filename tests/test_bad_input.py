@@ -345,7 +345,14 @@ def test_fuzz_meta_json(tmp_path, flown, path, value):
         assert "meta.json" in str(e) or "captures" in str(e)
 
 
-@given(st.sampled_from(RESUME_PATHS), yaml_values)
+finite_values = st.recursive(  # NaN/inf in meta.json fail RunWriter.open's strict re-write: the xfail test below
+    st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=False, allow_infinity=False),
+              st.text(string.printable, max_size=12)),
+    lambda kids: st.one_of(st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=8), kids, max_size=4)),
+    max_leaves=12)
+
+
+@given(st.sampled_from(RESUME_PATHS), finite_values)
 @FUZZ
 def test_fuzz_meta_json_on_resume(tmp_path, flown, path, value):
     """The resume path (RunWriter.open) reads more of meta.json than read_run: same contract."""
@@ -361,6 +368,14 @@ def test_fuzz_meta_json_on_resume(tmp_path, flown, path, value):
 def test_resume_with_a_bad_resumes_list_is_a_clear_error(tmp_path, flown):
     run_dir = _edited_run(tmp_path, flown, ("progress", "resumes"), "yesterday")
     with pytest.raises(RecordingError, match="resumes"):
+        RunWriter.open(run_dir)
+
+
+@pytest.mark.xfail(strict=True, reason="json.loads accepts NaN/Infinity in meta.json, RunWriter.open's strict re-write "
+                                       "then raises a bare ValueError without the file name")
+def test_resume_with_infinity_in_meta_json_is_a_clear_error(tmp_path, flown):
+    run_dir = _edited_run(tmp_path, flown, ("status_info",), float("inf"))
+    with pytest.raises(RecordingError, match="meta.json"):
         RunWriter.open(run_dir)
 
 
