@@ -59,7 +59,8 @@ class MissionSettings:
     capture_vision_period_s: float = 0.3  # camera period while holding for a capture (labels interpolate)
     max_out_of_tolerance: float = 0.2  # re-capture a point when more of its frames were out of tolerance
     max_recaptures: int = 2
-    min_sensor_share: float = 0.8  # a sensor delivering fewer frames is retried, then recorded missing
+    min_sensor_share: float = 0.8  # a sensor delivering fewer frames (of those asked for) is retried...
+    missing_below_share: float = 0.2  # ...and, still under this share after the retries, recorded missing
     sensor_retries: int = 2
     capture_timeout_factor: float = 2.0  # capture timeout = factor * frames / rate + 2 s
     battery_reserve_pct: float = 15.0
@@ -217,7 +218,10 @@ class Mission:
         else:
             self._stale_since = None
             self.pose = self.estimator.update(t, image, st.tof_cm, st.pitch, st.roll)
-        if climb and not stale:  # x, y unknown: a vertical-only command, checked against the ToF height
+        if stale:  # the drone's own state is old: the link may be gone, command nothing but a hover
+            rc = RcCommand.hover()
+            guarded = rc
+        elif climb:  # x, y unknown: a vertical-only command, checked against the ToF height
             rc = RcCommand(0, 0, climb, 0)
             guarded = self.guard.check_climb(climb, self.estimator.tof_z(st.tof_cm, st.pitch, st.roll), dt)
         else:
@@ -422,10 +426,11 @@ class Mission:
                     return
                 continue
             break
-        self.writer.write_capture(target, frames, labels, missing_sensors=short, attempt=attempt + 1)
+        missing = [sid for sid in sensor_ids if len(best.get(sid, [])) < self.s.missing_below_share * expected]
+        self.writer.write_capture(target, frames, labels, missing_sensors=missing, attempt=attempt + 1)
         for sid in sensor_ids:
             self.stats.frames[sid] = self.stats.frames.get(sid, 0) + len(best.get(sid, []))
-        self.stats.missing += [(target.point_id, sid) for sid in short]
+        self.stats.missing += [(target.point_id, sid) for sid in missing]
         self._record_label_error(labels)
         if self.flightlog:
             self.flightlog.log_capture(self.clock.now(), target.point_id,
@@ -434,8 +439,8 @@ class Mission:
         self.stats.points_done += 1
         if self.progress:
             self.progress(len(self.targets) - len(self.remaining), len(self.targets))
-        missing = f", sensors {short} recorded missing" if short else ""
-        self._transition(State.NEXT, f"point {target.point_id} saved ({len(frames)} frames{missing})")
+        note = f", sensors {missing} recorded missing" if missing else f", sensors {short} short" if short else ""
+        self._transition(State.NEXT, f"point {target.point_id} saved ({len(frames)} frames{note})")
 
     def _record_label_error(self, labels: dict) -> None:
         ok = labels["pose_valid"] & np.isfinite(labels["true_x"])
@@ -510,8 +515,12 @@ class Mission:
 
     def summary(self) -> dict:
         s = self.stats
-        exy = np.concatenate(self._label_err_xy) if self._label_err_xy else np.array([np.nan])
-        ez = np.concatenate(self._label_err_z) if self._label_err_z else np.array([np.nan])
+        exy = np.concatenate(self._label_err_xy) if self._label_err_xy else np.zeros(0)
+        ez = np.concatenate(self._label_err_z) if self._label_err_z else np.zeros(0)
+
+        def q(e: np.ndarray, p: float) -> float:
+            return float(np.percentile(e, p)) if e.size else float("nan")  # nan: no truth (real drone)
+
         return {
             "points_done": s.points_done, "points_total": len(self.targets), "points_left": len(self.remaining),
             "frames_per_sensor": {str(k): v for k, v in sorted(s.frames.items())},
@@ -522,9 +531,8 @@ class Mission:
             "tour_cost_s": round(s.tour_cost_s, 1), "tour_lower_bound_s": round(s.tour_lower_bound_s, 1),
             "guard_interventions": s.guard_interventions, "stale_states": s.stale_states,
             "frozen_frames": s.frozen_frames,
-            "label_error_xy_median_m": float(np.nanmedian(exy)),
-            "label_error_xy_p95_m": float(np.nanpercentile(exy, 95)),
-            "label_error_z_median_m": float(np.nanmedian(ez)), "label_error_z_p95_m": float(np.nanpercentile(ez, 95)),
+            "label_error_xy_median_m": q(exy, 50), "label_error_xy_p95_m": q(exy, 95),
+            "label_error_z_median_m": q(ez, 50), "label_error_z_p95_m": q(ez, 95),
         }
 
 

@@ -200,7 +200,7 @@ def test_sensor_silent_for_part_of_the_mission(tmp_path, fence):
     f = run.frames
     for pid in run.meta["progress"]["done"]:
         n1 = ((f.point_id == pid) & (f.sensor_id == 1)).sum()
-        assert (n1 < 80) == (pid in missing), (pid, n1)  # recorded missing exactly where it was short
+        assert (n1 < 20) == (pid in missing), (pid, n1)  # missing exactly where (almost) nothing came
     assert sum(((f.point_id == p) & (f.sensor_id == 1)).sum() >= 95 for p in np.unique(f.point_id)) >= 4
 
 
@@ -215,7 +215,7 @@ def test_thirty_percent_packet_loss(tmp_path, fence):
         for sid in (1, 2, 3):
             n = ((f.point_id == pid) & (f.sensor_id == sid)).sum()
             assert 50 <= n <= 95, (pid, sid, n)
-            assert (n < 80) == ((pid, sid) in missing)  # short sensors are retried, then recorded missing
+            assert (n < 20) == ((pid, sid) in missing)  # short sensors are retried; missing only when empty
     lost = sum(result.stats.lost.values())
     assert 0.2 < lost / (lost + sum(result.stats.frames.values()) + 1) < 0.8  # lost counts every retry
 

@@ -134,7 +134,10 @@ class SensorServer:
                 else:
                     frames = [self.frame_source(q, tj) for q, tj in zip(seqs, times, strict=True)]
                 for seq, frame in zip(seqs, frames, strict=True):
-                    self._send_frame(addr, frame, seq)
+                    if frame is None:  # the source lost this packet (its own radio model)
+                        self.dropped += 1
+                    else:
+                        self._send_frame(addr, frame, seq)
                 with self._lock:
                     self._sent += len(times)
                 k = k_end
