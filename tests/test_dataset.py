@@ -76,7 +76,7 @@ def test_splits_never_leak(runs):
     t = by_time(ds)
     for run in (0, 1):
         for pid in np.unique(ds.point_id):
-            g = lambda idx: idx[(ds.run[idx] == run) & (ds.point_id[idx] == pid)]  # noqa: E731
+            g = lambda idx, run=run, pid=pid: idx[(ds.run[idx] == run) & (ds.point_id[idx] == pid)]  # noqa: E731
             assert ds.t[g(t.train)].max() < ds.t[g(t.val)].min() <= ds.t[g(t.val)].max() < ds.t[g(t.test)].min()
     sub = subsample(s.train, 0.25, seed=0)
     assert len(sub) == round(0.25 * len(s.train)) and set(sub) <= set(s.train)
