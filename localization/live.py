@@ -146,6 +146,7 @@ class LiveLocalizer:
         pre = preprocess or Preprocess(causal=True)
         self.streams = {s: _Stream(s, pre, t_start, outlier_window) for s in self.sensor_ids}
         self.pending: deque[Estimate] = deque()
+        self._ready: list[Estimate] = []  # settled by later frames, predicted at the next poll
         self.anchor_frames = 0
 
     @property
@@ -153,8 +154,9 @@ class LiveLocalizer:
         return next((s for s in self.sensor_ids if self.streams[s].alive), None)
 
     def push(self, frame: CsiFrame, now: float, received: float = 0.0) -> list[Estimate | dict]:
-        """Add one frame (stamped frame.host_time); returns what became ready, in order. Silence is judged
-        only by `poll`, which the caller runs once its queue of received frames is drained."""
+        """Add one frame (stamped frame.host_time); returns events (sensor_back). Positions come out of `poll`,
+        which the caller runs once its queue of received frames is drained: silence is judged only then, and
+        a backlog is predicted in one batch."""
         st = self.streams.get(frame.sensor_id)
         if st is None:
             return [{"event": "unknown_sensor", "sensor": frame.sensor_id, "time": round(now, 4)}]
@@ -168,7 +170,8 @@ class LiveLocalizer:
         if frame.sensor_id == self.anchor:
             self.anchor_frames += 1
             self.pending.append(Estimate(frame.host_time, frame.seq, frame.sensor_id, (), None, received))
-        return out + self._predict(self._pop_ready(None, False))
+        self._ready += self._pop_ready(None, False)
+        return out
 
     def poll(self, now: float, flush: bool = False) -> list[Estimate | dict]:
         """Detect silent sensors and emit the samples that are decided by `now` (all of them if flush)."""
@@ -182,7 +185,8 @@ class LiveLocalizer:
                 st.alive = False
                 out.append({"event": "sensor_lost", "sensor": st.sensor_id, "time": round(now, 4),
                             "last_frame": round(st.last_seen, 4)})
-        return out + self._predict(self._pop_ready(now, flush))
+        ready, self._ready = self._ready + self._pop_ready(now, flush), []
+        return out + self._predict(ready)
 
     def _pop_ready(self, now: float | None, flush: bool) -> list[Estimate]:
         """Samples whose every live sensor has reported past the anchor time, or (given `now`) whose half
