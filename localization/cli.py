@@ -87,6 +87,8 @@ def cmd_train(a: argparse.Namespace) -> int:
         raise SystemExit(f"localize train: no samples in {', '.join(map(str, runs))}")
     tr, va = validation_split(ds, np.arange(len(ds)))
     cfg = TrainConfig.paper(seed=a.seed) if a.paper else TrainConfig(seed=a.seed)
+    if a.epochs:
+        cfg = TrainConfig(**{**asdict(cfg), "epochs": a.epochs})
     kind = zoo.ALIASES.get(a.model, a.model)
     trained = train_model(kind, ds.X[tr], ds.mask[tr], ds.y[tr], ds.X[va], ds.mask[va], ds.y[va], cfg)
     trained.meta = {"sensor_ids": list(ds.sensor_ids), "subcarriers": list(ds.subcarriers),
@@ -128,8 +130,7 @@ def cmd_live(a: argparse.Namespace) -> int:
 
     stats = run_live(a.model, duration_s=a.duration, hardware=a.hardware, rerun_path=a.rerun, viewer=a.viewer,
                      seed=a.seed, session=a.session)
-    print(json.dumps({"event": "summary", **{k: v for k, v in vars(stats).items() if not k.startswith("_")}},
-                     default=str), file=sys.stderr)
+    print(json.dumps({"event": "summary", **stats.summary()}, default=str), file=sys.stderr)
     return 0
 
 
@@ -186,6 +187,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--model", default="sis-mobilenet", help="sis-mobilenet (default), sis-resnet, sis-inception, ...")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--paper", action="store_true", help="the paper's training preset")
+    t.add_argument("--epochs", type=int, help="override the preset's number of epochs")
     t.add_argument("--out", type=Path, required=True, help="checkpoint file (.pt)")
     t.set_defaults(func=cmd_train)
 

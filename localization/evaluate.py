@@ -41,8 +41,11 @@ class EvalSettings:
     experiments: tuple[str, ...] = EXPERIMENTS
     max_train: int | None = 10_000
     max_test: int | None = 10_000
-    train_config: TrainConfig = field(default_factory=lambda: TrainConfig(progress=False))
+    # The fast preset, shortened for the many trainings of a report (early stopping still decides).
+    train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20, patience=5, progress=False))
     side_seeds: int = 1  # seeds for experiments 2-5 (the headline experiment 1 uses `seeds`)
+    side_max_train: int | None = 5_000  # experiments 2-5 train on at most this many samples
+    baseline_kwargs: dict = field(default_factory=dict)  # e.g. {"loclite": {"epochs": 20}}
 
 
 @dataclass
@@ -83,7 +86,7 @@ def prepare(train_runs: list[Path], test_runs: list[Path] | None, preprocess: Pr
 def fit_and_score(name: str, data: Data, seed: int, s: EvalSettings, train: Dataset | None = None,
                   test_mask: np.ndarray | None = None) -> dict:
     train = train if train is not None else data.train
-    model = zoo.make(name, s.train_config)
+    model = zoo.make(name, s.train_config, **s.baseline_kwargs.get(name, {}))
     t0 = time.perf_counter()
     model.fit(train.X, train.mask, train.y, data.val.X, data.val.mask, data.val.y, seed=seed)
     fit_s = time.perf_counter() - t0
@@ -130,7 +133,6 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
     log(f"data: {base.note}")
     curves: dict = {}
     side = range(s.side_seeds)
-    sis_ref: dict[int, dict] = {}
 
     def exp(name: str) -> bool:
         return name in s.experiments
@@ -141,24 +143,35 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
             runs = [fit_and_score(name, base, seed, s) for seed in range(s.seeds)]
             table[name] = summarise(runs)
             curves.setdefault("models", {})[name] = np.concatenate([r["_errors"] for r in runs])
-            if name == "sis-mobilenet":
-                sis_ref = {r["seed"]: r for r in runs}
             log(f"[models] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m "
                 f"(+- {table[name]['std']['mean_error_m']:.3f}) over seeds {list(range(s.seeds))}")
         results["experiments"]["models"] = table
 
-    def sis(seed: int, data: Data = base, **kw) -> dict:
-        if data is base and not kw and seed in sis_ref:
-            return sis_ref[seed]
-        r = fit_and_score("sis-mobilenet", data, seed, s, **kw)
-        if data is base and not kw:
-            sis_ref[seed] = r
+    def side_data(data: Data) -> Data:
+        """Experiments 2-5 train on at most `side_max_train` samples (same test set)."""
+        idx = _cap(np.arange(len(data.train)), s.side_max_train, 1)
+        return Data(data.train.subset(idx), data.val, data.test, data.note)
+
+    side_base = side_data(base)
+    if len(side_base.train) < len(base.train):
+        results["data"]["side_note"] = (f"experiments 2-5 train on {len(side_base.train)} of the "
+                                        f"{len(base.train)} training samples")
+    side_ref: dict[int, dict] = {}
+
+    def sis(seed: int, data: Data | None = None, **kw) -> dict:
+        """SiS-MobileNet for the side experiments; the reference run (no arguments) is trained once per seed."""
+        if data is None and not kw and seed in side_ref:
+            return side_ref[seed]
+        r = fit_and_score("sis-mobilenet", data or side_base, seed, s, **kw)
+        if data is None and not kw:
+            side_ref[seed] = r
         return r
 
     if exp("ablation"):
         table = {}
         for variant in ("none", "dac", "hampel", "both"):
-            data = base if variant == "both" else prepare(train_runs, test_runs, Preprocess.ablation(variant), s)
+            data = None if variant == "both" else side_data(
+                prepare(train_runs, test_runs, Preprocess.ablation(variant), s))
             runs = [sis(seed, data) for seed in side]
             table[variant] = summarise(runs)
             curves.setdefault("ablation", {})[variant] = np.concatenate([r["_errors"] for r in runs])
@@ -173,8 +186,8 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
                 if share == 1.0:
                     runs.append(sis(seed))
                 else:
-                    idx = subsample(np.arange(len(base.train)), share, seed)
-                    runs.append(sis(seed, train=base.train.subset(idx)))
+                    idx = subsample(np.arange(len(side_base.train)), share, seed)
+                    runs.append(sis(seed, train=side_base.train.subset(idx)))
             table[f"{int(share * 100)}%"] = summarise(runs)
             log(f"[train_share] {share:.0%}: mean error {table[f'{int(share * 100)}%']['mean']['mean_error_m']:.3f} m")
         results["experiments"]["train_share"] = table
@@ -194,7 +207,7 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
                 r = _score_existing(ref["_model"], base, test_mask, seed)
                 runs.append(r)
             one[key] = summarise(runs)
-            train_cfg = base.train.with_sensors(cfg)
+            train_cfg = side_base.train.with_sensors(cfg)
             data_cfg = Data(train_cfg, base.val.with_sensors(cfg), base.test, base.note)
             per[key] = summarise([fit_and_score("sis-mobilenet", data_cfg, seed, s, test_mask=test_mask)
                                   for seed in side])
@@ -207,7 +220,7 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
             pool = list(train_runs) + list(test_runs)
         else:
             pool = list(train_runs)
-        data = prepare(pool, None, Preprocess(), s, split="points")
+        data = side_data(prepare(pool, None, Preprocess(), s, split="points"))
         table = {}
         for name in ("sis-mobilenet", "knn"):
             runs = [fit_and_score(name, data, seed, s) for seed in side]

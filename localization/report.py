@@ -81,6 +81,7 @@ def render(metrics: dict, curves: dict, out: Path) -> None:
     lines = ["# CiUAV localization report", "",
              f"Data: {d['note']}. Sensors {d['sensor_ids']}. DAC applied: {d['dac'] or 'none'}"
              + (f" ({d['dac_note']})" if d.get("dac_note") else "") + ".",
+             (d["side_note"] + "." if d.get("side_note") else ""),
              f"Training runs: {', '.join(d['train_runs'])}" + (f"; test runs: {', '.join(d['test_runs'])}"
                                                                if d["test_runs"] else "") + ".",
              f"Seeds: {metrics['seeds']} for experiment 1, {metrics['side_seeds']} for experiments 2-5. "

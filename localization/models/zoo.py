@@ -23,13 +23,13 @@ ALL_MODELS = ("sis-mobilenet", "sis-resnet", "sis-inception", "single-task", "lo
 class NeuralModel:
     """SiS or single-task through `localization.train`."""
 
-    def __init__(self, kind: str, config: TrainConfig | None = None):
-        self.name = kind
+    def __init__(self, kind: str, config: TrainConfig | None = None, name: str | None = None):
+        self.kind, self.name = kind, name or kind
         self.config = config or TrainConfig()
         self.trained: Trained | None = None
 
     def fit(self, X, mask, y, X_val=None, mask_val=None, y_val=None, seed: int = 0) -> NeuralModel:
-        self.trained = train_model(self.name, X, mask, y, X_val, mask_val, y_val, replace(self.config, seed=seed))
+        self.trained = train_model(self.kind, X, mask, y, X_val, mask_val, y_val, replace(self.config, seed=seed))
         return self
 
     def predict(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -41,14 +41,12 @@ class NeuralModel:
         return self.trained.sensor_weights() if self.trained else None
 
 
-def make(name: str, config: TrainConfig | None = None):
-    """A fresh, unfitted model by report name."""
+def make(name: str, config: TrainConfig | None = None, **baseline_kwargs):
+    """A fresh, unfitted model by report name (`baseline_kwargs` go to LocLite / SSLUL / kNN)."""
     kind = ALIASES.get(name, name)
     if kind in NEURAL:
-        m = NeuralModel(kind, config)
-        m.name = name
-        return m
+        return NeuralModel(kind, config, name)
     if kind in BASELINES:
-        return BASELINES[kind]()
+        return BASELINES[kind](**baseline_kwargs)
     raise ValueError(f"unknown model {name!r}; known: {', '.join(ALL_MODELS)} (and sis-<backbone>, "
                      "single-task-<backbone> for backbones mobilenet, resnet, inception)")
