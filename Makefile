@@ -36,10 +36,19 @@ replay: setup
 	@test -n "$(RUN)" || (echo "no run under recordings/: make collect first, or make replay RUN=recordings/<run>"; exit 1)
 	.venv/bin/rerun $(RUN)/flight.rrd
 
+# Three training sessions and one test session flown in the simulator, then every experiment.
 evaluate: setup
-	$(PY) -m localization.demo --out $(REPORT)
+	for s in 0 1 2 3; do test -d recordings/sim_s$$s || .venv/bin/collect --grid $(GRID) --session $$s --quiet \
+	  --no-rerun --out recordings/.tmp_s$$s && mv recordings/.tmp_s$$s/* recordings/sim_s$$s && rmdir recordings/.tmp_s$$s; done
+	.venv/bin/localize evaluate --train recordings/sim_s0 recordings/sim_s1 recordings/sim_s2 \
+	  --test recordings/sim_s3 --out $(REPORT)
 
-demo: evaluate
+# The same experiments on sessions made straight from the simulated world (no flight, 200 frames per point): faster.
+demo: setup
+	for s in 0 1 2 3; do test -d recordings/demo_s$$s || .venv/bin/localize simulate --grid $(GRID) --session $$s \
+	  --frames 200 --name demo_s$$s --out recordings; done
+	.venv/bin/localize evaluate --train recordings/demo_s0 recordings/demo_s1 recordings/demo_s2 \
+	  --test recordings/demo_s3 --out reports/demo
 
 clean:
 	rm -rf .venv .pytest_cache .ruff_cache

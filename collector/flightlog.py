@@ -58,9 +58,10 @@ class FlightLog:
     """Writes one flight segment; `viewer=True` also streams it to a spawned viewer."""
 
     CAMERA_PERIOD_S = 2.0
-    POSE_PERIOD_S = 0.5
-    SERIES_PERIOD_S = 0.5
+    POSE_PERIOD_S = 1.0
+    SERIES_PERIOD_S = 1.0
     TRAIL_LEN = 300
+    TRAIL_PERIOD_S = 5.0
 
     def __init__(self, run_dir: Path, recording_id: str | None = None, viewer: bool = False, enabled: bool = True):
         self.path = next_rrd_path(run_dir)
@@ -129,7 +130,7 @@ class FlightLog:
         trail = self._trail[name]
         trail.append(p)
         del trail[: -self.TRAIL_LEN]
-        if len(trail) > 1:
+        if len(trail) > 1 and self._due(f"trail/{name}", t, self.TRAIL_PERIOD_S):
             self.rec.log(f"room/trail/{name}", rr.LineStrips3D([np.array(trail)], colors=color, radii=0.01))
 
     def log_camera(self, t: float, image: np.ndarray, corners: list[np.ndarray] | None = None,

@@ -57,6 +57,7 @@ class MissionSettings:
     goto_timeout_s: float = 60.0
     yaw_setpoint: float = 0.0
     capture_vision_period_s: float = 0.3  # camera period while holding for a capture (labels interpolate)
+    capture_dt: float = 0.2  # control period while holding for a capture: the drone barely moves
     max_out_of_tolerance: float = 0.2  # re-capture a point when more of its frames were out of tolerance
     max_recaptures: int = 2
     min_sensor_share: float = 0.8  # a sensor delivering fewer frames (of those asked for) is retried...
@@ -189,12 +190,13 @@ class Mission:
 
     # -- one control step ------------------------------------------------------------------------
 
-    def step(self, setpoint: tuple[float, float, float, float] | None, climb: int = 0, vision: bool = True) -> None:
+    def step(self, setpoint: tuple[float, float, float, float] | None, climb: int = 0, vision: bool = True,
+             dt: float | None = None) -> None:
         """Observe, estimate, command (through the guard), log, then let one period pass.
 
         `vision=False` skips the camera this step (ToF still updates z): while holding for a capture
         the drone barely moves, and the detector is the most expensive thing in the loop."""
-        dt, t = self.s.dt, self.clock.now()
+        dt, t = dt or self.s.dt, self.clock.now()
         st = self.drone.state()
         frame = self.drone.frame() if vision else None
         image = None
@@ -391,7 +393,7 @@ class Mission:
         timeout = self.s.capture_timeout_factor * expected / cap.rate_hz + 2.0
 
         def hold(_dt: float) -> None:
-            self.step(self._setpoint(target.xyz),
+            self.step(self._setpoint(target.xyz), dt=self.s.capture_dt,
                       vision=self.clock.now() - self._last_vision_t >= self.s.capture_vision_period_s)
             now, p = self.clock.now(), self.pose
             truth = self.truth(now)[:3] if self.truth else None
