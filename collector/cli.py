@@ -26,7 +26,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", type=Path, help="grid file, e.g. grids/5x5.yaml (not needed with --resume)")
     p.add_argument("--drone", choices=("sim", "tello"), default="sim", help="drone adapter (default: sim)")
     p.add_argument("--tello-host", help="Tello IP address (default 192.168.10.1; 127.0.0.1 = the local emulator)")
-    p.add_argument("--tello-port", type=int, help="command port of a Tello emulator on this host")
+    p.add_argument("--tello-port", type=int, help="command port of a Tello emulator already running on this host")
+    p.add_argument("--emulator-speed", type=float, default=1.0,
+                   help="with --tello-host 127.0.0.1: simulated seconds per wall second of the built-in emulator")
     p.add_argument("--hardware", type=Path, help="real sensors (and Tello) file, see docs/hardware.example.yaml")
     p.add_argument("--session", type=int, default=0, help="simulated world session (drift between sessions)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated world and drone")
@@ -47,11 +49,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
     logging.getLogger("ciuav.mission").setLevel(logging.WARNING if args.quiet else logging.INFO)
+    logging.getLogger("djitellopy").setLevel(logging.WARNING)  # it logs every command and reply
     signal.signal(signal.SIGTERM, _sigterm)
     opts = CollectOptions(grid=args.grid, drone=args.drone, tello_host=args.tello_host, tello_port=args.tello_port,
                           session=args.session, seed=args.seed, resume=args.resume, out=args.out,
                           viewer=args.viewer, rerun=not args.no_rerun, hardware=args.hardware,
-                          realtime=args.realtime, progress=not args.quiet)
+                          realtime=args.realtime, emulator_speed=args.emulator_speed, progress=not args.quiet)
     try:
         result = collect(opts)
     except (GridError, HardwareError, RecordingError, ValueError, NotImplementedError) as e:

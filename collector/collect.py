@@ -42,6 +42,7 @@ class CollectOptions:
     rerun: bool = True
     hardware: Path | None = None
     realtime: bool = False  # simulator: follow the wall clock instead of running as fast as possible
+    emulator_speed: float = 1.0  # Tello emulator: simulated seconds per wall second
     progress: bool = True
     mission: MissionSettings = field(default_factory=MissionSettings)
     world: dict = field(default_factory=dict)  # WorldSettings overrides for the simulator
@@ -69,25 +70,43 @@ class Rig:
     def __init__(self, grid: Grid, opts: CollectOptions, hw: Hardware):
         self._closers = []
         simulated_drone = opts.drone == "sim"
-        self.clock = SimClock(speed=1.0 if opts.realtime else None) if simulated_drone else WallClock()
-        if simulated_drone:
+        host = opts.tello_host or hw.tello_host or "192.168.10.1"
+        # `--drone tello --tello-host 127.0.0.1` without real sensors: stock djitellopy flies the Tello
+        # emulator (a simulated drone on the wire), with the port remap of REFERENCE.md section 4.
+        self.emulated = opts.drone == "tello" and host == "127.0.0.1" and not hw.sensors
+        self.sim_drone = None
+        if simulated_drone or self.emulated:
+            speed = 1.0 if opts.realtime else None
+            if self.emulated:  # djitellopy times out in wall seconds: the world must keep wall time
+                speed = opts.emulator_speed
+            self.clock = SimClock(speed=speed)
             from collector.drone.sim import SimFaults
             from collector.sim.camera import FloorCamera
             from collector.sim.faults import FaultyCamera
 
             plan = opts.faults
             camera = FloorCamera(grid.aruco, TELLO.intrinsics(), opts.seed)
-            drone = make_drone("sim", clock=self.clock, grid=grid, seed=opts.seed,
-                               camera=FaultyCamera(camera, plan, self.clock) if plan else camera,
-                               faults=(plan.drone if plan and plan.drone else None) or SimFaults())
-            self.drone = plan.wrap_drone(drone, self.clock) if plan else drone
-            self.truth = self.drone.true_pose
-            self.swap_battery = self.drone.swap_battery
+            self.sim_drone = make_drone("sim", clock=self.clock, grid=grid, seed=opts.seed,
+                                        camera=FaultyCamera(camera, plan, self.clock) if plan else camera,
+                                        faults=(plan.drone if plan and plan.drone else None) or SimFaults())
+            if plan is not None:
+                self.sim_drone = plan.wrap_drone(self.sim_drone, self.clock)
+            self.truth = self.sim_drone.true_pose
+            self.swap_battery = self.sim_drone.swap_battery
         else:
-            host = opts.tello_host or hw.tello_host or "192.168.10.1"
-            self.drone = make_drone("tello", host=host, clock=self.clock, command_port=opts.tello_port)
+            self.clock = WallClock()
             self.truth = None
             self.swap_battery = _ask_for_battery
+        if simulated_drone:
+            self.drone = self.sim_drone
+        elif self.emulated:
+            from collector.sim.tello_emulator import TelloEmulator
+
+            self.emulator = TelloEmulator(self.sim_drone, self.clock).start()
+            self._closers.append(self.emulator.stop)
+            self.drone = make_drone("tello", host=host, clock=self.clock, command_port=self.emulator.address[1])
+        else:
+            self.drone = make_drone("tello", host=host, clock=self.clock, command_port=opts.tello_port)
         self._closers.append(self.drone.disconnect)
         self.sim_sensors = None
         if hw.sensors:
@@ -100,13 +119,14 @@ class Rig:
                                   "address": f"{s.host}:{s.port}"}
                                  for s in hw.sensors for p in grid.room.sensors if p.id == s.id]
         else:
-            if not simulated_drone:
-                raise ValueError("simulated sensors need the simulated drone (they compute CSI from its true pose); "
-                                 "give real sensors with --hardware FILE")
+            if self.sim_drone is None:
+                raise ValueError("simulated sensors need a simulated drone (they compute CSI from its true pose): "
+                                 "fly --drone sim, or the emulator (--drone tello --tello-host 127.0.0.1), "
+                                 "or give real sensors with --hardware FILE")
             from collector.sim.sensors import SimSensors
             from collector.sim.world import WorldSettings
             world = WorldSettings(seed=opts.seed, session=opts.session, **opts.world)
-            self.sim_sensors = SimSensors(grid, self.drone.true_pose, self.clock, world, faults=opts.faults)
+            self.sim_sensors = SimSensors(grid, self.sim_drone.true_pose, self.clock, world, faults=opts.faults)
             self._closers.append(self.sim_sensors.close)
             addresses = self.sim_sensors.addresses
             self.sensors_meta = [{"id": s.id, "position": list(s.position), "simulated": True,
