@@ -83,10 +83,13 @@ def parse_hardware(data: Any, source: str = "<memory>") -> Hardware:
         if not isinstance(s["id"], int) or isinstance(s["id"], bool):
             raise _fail(source, f"{p}.id", "must be an integer", s["id"])
         port = s.get("port", 5000)
-        if not isinstance(port, int) or not 1 <= port <= 65535:
+        if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
             raise _fail(source, f"{p}.port", "must be a port number 1..65535", port)
+        baud = s.get("baud", 921600)
+        if isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0:
+            raise _fail(source, f"{p}.baud", "must be a positive integer (bits per second)", baud)
         host = _host(source, f"{p}.host", s["host"]) if "host" in s else None
-        links.append(SensorLink(s["id"], host, port, s.get("serial"), int(s.get("baud", 921600))))
+        links.append(SensorLink(s["id"], host, port, s.get("serial"), baud))
     if len({s.id for s in links}) != len(links):
         raise _fail(source, "sensors", "duplicate sensor id", [s.id for s in links])
     tello = data.get("tello") or {}

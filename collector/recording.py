@@ -230,6 +230,8 @@ def check_meta(meta: Any, source: Path) -> Grid:
         if not key.isdigit() or not isinstance(miss, list) or not all(isinstance(m, int) for m in miss):
             raise RecordingError(source, f"progress.missing_sensors.{key}", "must map point id -> [sensor ids]", miss)
     _need(progress, "recaptures", list, source, "progress")
+    if not isinstance(progress.get("resumes", []), list):
+        raise RecordingError(source, "progress.resumes", "must be a list", progress["resumes"])
     csi = _need(meta, "csi", dict, source)
     if _need(csi, "subcarrier_order", str, source, "csi") not in ORDERS:
         raise RecordingError(source, "csi.subcarrier_order", f"must be one of {ORDERS}", csi["subcarrier_order"])
@@ -240,12 +242,16 @@ def check_meta(meta: Any, source: Path) -> Grid:
 def _read_meta(run_dir: Path) -> tuple[dict, Grid]:
     path = Path(run_dir) / META_NAME
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
+        meta = json.loads(path.read_text(encoding="utf-8"), parse_constant=_reject_constant)
     except FileNotFoundError:
         raise RecordingError(path, "", "missing: not a recording folder") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+    except (OSError, UnicodeDecodeError, ValueError) as e:  # JSONDecodeError is a ValueError
         raise RecordingError(path, "", f"unreadable or not valid JSON: {e}") from None
     return meta, check_meta(meta, path)
+
+
+def _reject_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number (this file is written without NaN or Infinity)")
 
 
 def _check_sensors(sensors_meta: Any, source: Path) -> list[dict]:

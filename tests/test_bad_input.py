@@ -247,8 +247,6 @@ def test_fuzz_hardware_file(tmp_path, text):
         assert "hw.yaml" in str(e)
 
 
-@pytest.mark.xfail(strict=True, reason="collector/hardware.py does not validate baud (int() raises ValueError or "
-                                       "TypeError without the file name) nor port=true (a bool is accepted)")
 @pytest.mark.parametrize("sensor", [{"id": 1, "serial": "/dev/ttyACM0", "baud": "fast"},
                                     {"id": 1, "serial": "/dev/ttyACM0", "baud": [1]},
                                     {"id": 1, "host": "127.0.0.1", "port": True}])
@@ -315,8 +313,7 @@ META_PATHS = _paths(  # the shape of a real meta.json (what RunWriter.create wri
                      "software": {}, "grid": _grid_dict,
                      "csi": {"subcarrier_order": "", "compensated_on_sensor": None, "source_format": None},
                      "progress": {"done": [0], "missing_sensors": {}, "recaptures": [], "resumes": []}})
-# RunWriter.open crashes (AttributeError) on a non-list progress.resumes: see the xfail test below.
-RESUME_PATHS = [q for q in META_PATHS if q[:2] != ("progress", "resumes")]
+RESUME_PATHS = META_PATHS
 
 
 def _edited_run(tmp_path, flown, path, value) -> Path:
@@ -345,14 +342,14 @@ def test_fuzz_meta_json(tmp_path, flown, path, value):
         assert "meta.json" in str(e) or "captures" in str(e)
 
 
-finite_values = st.recursive(  # NaN/inf in meta.json fail RunWriter.open's strict re-write: the xfail test below
-    st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=False, allow_infinity=False),
+any_values = st.recursive(  # NaN and Infinity included: meta.json never holds them, so they are rejected by name
+    st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(),
               st.text(string.printable, max_size=12)),
     lambda kids: st.one_of(st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=8), kids, max_size=4)),
     max_leaves=12)
 
 
-@given(st.sampled_from(RESUME_PATHS), finite_values)
+@given(st.sampled_from(RESUME_PATHS), any_values)
 @FUZZ
 def test_fuzz_meta_json_on_resume(tmp_path, flown, path, value):
     """The resume path (RunWriter.open) reads more of meta.json than read_run: same contract."""
@@ -363,16 +360,12 @@ def test_fuzz_meta_json_on_resume(tmp_path, flown, path, value):
         assert "meta.json" in str(e) or "captures" in str(e)
 
 
-@pytest.mark.xfail(strict=True, reason="RunWriter.open appends to progress.resumes without checking it is a list "
-                                       "(AttributeError instead of RecordingError)")
 def test_resume_with_a_bad_resumes_list_is_a_clear_error(tmp_path, flown):
     run_dir = _edited_run(tmp_path, flown, ("progress", "resumes"), "yesterday")
     with pytest.raises(RecordingError, match="resumes"):
         RunWriter.open(run_dir)
 
 
-@pytest.mark.xfail(strict=True, reason="json.loads accepts NaN/Infinity in meta.json, RunWriter.open's strict re-write "
-                                       "then raises a bare ValueError without the file name")
 def test_resume_with_infinity_in_meta_json_is_a_clear_error(tmp_path, flown):
     run_dir = _edited_run(tmp_path, flown, ("status_info",), float("inf"))
     with pytest.raises(RecordingError, match="meta.json"):
