@@ -42,7 +42,7 @@ class EvalSettings:
     max_train: int | None = 10_000
     max_test: int | None = 10_000
     # The fast preset, shortened for the many trainings of a report (early stopping still decides).
-    train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20, patience=5, progress=False))
+    train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=12, patience=4, progress=False))
     side_seeds: int = 1  # seeds for experiments 2-5 (the headline experiment 1 uses `seeds`)
     side_max_train: int | None = 5_000  # experiments 2-5 train on at most this many samples
     baseline_kwargs: dict = field(default_factory=dict)  # e.g. {"loclite": {"epochs": 20}}
