@@ -27,7 +27,8 @@ from collector.csi.parse import format_line, parse_line, parse_lines  # noqa: E4
 from collector.sensors.client import SensorClient  # noqa: E402
 from collector.sensors.server import SensorServer  # noqa: E402
 
-FIXTURES = Path("/work/shared/fixtures/csi")
+FIXTURES = next((p for p in (Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "csi",
+                             Path("/work/shared/fixtures/csi")) if p.exists()), Path("/work/shared/fixtures/csi"))
 
 
 def best(fn, repeat: int) -> float:

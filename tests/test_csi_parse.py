@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import CSI_FIXTURES
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -27,7 +28,7 @@ from collector.csi.parse import (
 from collector.csi.radar_fast import parse_radar
 from collector.csi.write import _format_general
 
-FIXTURES = Path("/work/shared/fixtures/csi")
+FIXTURES = CSI_FIXTURES
 HT40 = FIXTURES / "esp-csi_classic_ht40.csv"
 TOOL = FIXTURES / "esp32-csi-tool_example.csv"
 

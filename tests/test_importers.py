@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import CSI_FIXTURES
 
 from collector.csi.frame import ESP_CSI_C6
 from collector.csi.parse import format_line, parse_lines
@@ -19,7 +20,7 @@ from localization.importers import (
     synthesize_grid,
 )
 
-FIXTURES = Path("/work/shared/fixtures/csi")
+FIXTURES = CSI_FIXTURES
 HT40, TOOL = FIXTURES / "esp-csi_classic_ht40.csv", FIXTURES / "esp32-csi-tool_example.csv"
 POINTS = np.array([(x, y, z) for x in (0.5, 1.0, 2.0) for y in (0.5, 1.5) for z in (0.75, 1.05)])
 

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import os
 import threading
-from pathlib import Path
 
 import numpy as np
+from _paths import CSI_FIXTURES
 
 from collector.clock import SimClock
 from collector.csi.parse import parse_line
 from collector.sensors.serial_link import SerialLink
 
-TOOL = Path("/work/shared/fixtures/csi/esp32-csi-tool_example.csv")
+TOOL = CSI_FIXTURES / "esp32-csi-tool_example.csv"
 
 
 def test_serial_link_reads_csi_among_log_text() -> None:
