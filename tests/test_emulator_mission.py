@@ -1,49 +1,25 @@
 """`collect --drone tello --tello-host 127.0.0.1`: stock djitellopy flies a small mission against the Tello
 emulator (commands, state packets and H.264 video over real UDP), with the simulated sensors."""
 
-import fcntl
 import logging
-import socket
-import time
 from pathlib import Path
 
 import pytest
 
 dt = pytest.importorskip("djitellopy.tello")
 
+from _tello import tello_ports  # noqa: E402
+
 from collector.collect import CollectOptions, collect  # noqa: E402
 from collector.recording import read_run  # noqa: E402
 from collector.sim.tello_emulator import h264_available  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-LOCK_PATH = Path("/tmp/ciuav-tello-udp-ports.lock")  # shared with the other Tello tests
-
-
-def _port_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
 
 @pytest.mark.skipif(not h264_available(), reason="this PyAV build has no H.264 encoder")
 def test_small_mission_through_djitellopy_and_the_emulator(tmp_path):
-    with open(LOCK_PATH, "w") as lock:
-        end = time.monotonic() + 30.0
-        while True:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > end:
-                    pytest.skip("another test process holds the Tello UDP ports")
-                time.sleep(0.2)
-        if not dt.threads_initialized and not (_port_free(8889) and _port_free(8890)):
-            pytest.skip("UDP port 8889 or 8890 is busy (another Tello program?)")
+    with tello_ports(wait_s=30.0):
         dt.Tello.LOGGER.setLevel(logging.WARNING)
         dt.drones.pop("127.0.0.1", None)  # a stale entry from an earlier Tello in this process
         result = collect(CollectOptions(grid=ROOT / "grids" / "quick.yaml", drone="tello", tello_host="127.0.0.1",

@@ -5,10 +5,8 @@ IP, so: one module-wide `Tello`, a lock file so two pytest processes never fight
 (skip when busy), a fresh emulator per test with djitellopy's per-host entry reset.
 """
 
-import fcntl
 import logging
 import math
-import socket
 import time
 from pathlib import Path
 
@@ -16,6 +14,8 @@ import numpy as np
 import pytest
 
 dt = pytest.importorskip("djitellopy.tello")
+
+from _tello import port_free, tello_ports  # noqa: E402
 
 from collector.clock import SimClock, WallClock  # noqa: E402
 from collector.drone.sim import SimFaults, SimTello, SimTelloSettings  # noqa: E402
@@ -31,18 +31,6 @@ from collector.sim.tello_emulator import (  # noqa: E402
 
 HOST = "127.0.0.1"  # djitellopy matches replies by exact IP
 GRID = load_grid(Path(__file__).resolve().parents[1] / "grids" / "quick.yaml")
-LOCK_PATH = Path("/tmp/ciuav-tello-udp-ports.lock")
-
-
-def _port_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
 
 def wait_for(cond, timeout=3.0):
@@ -56,18 +44,7 @@ def wait_for(cond, timeout=3.0):
 
 @pytest.fixture(scope="module")
 def tello():
-    with open(LOCK_PATH, "w") as lock:
-        end = time.monotonic() + 20.0
-        while True:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > end:
-                    pytest.skip("another test process holds the Tello UDP ports")
-                time.sleep(0.2)
-        if not dt.threads_initialized and not (_port_free(8889) and _port_free(8890)):
-            pytest.skip("UDP port 8889 or 8890 is busy (another Tello program?)")
+    with tello_ports():
         level = dt.Tello.LOGGER.level
         dt.Tello.LOGGER.setLevel(logging.WARNING)
         t = dt.Tello(HOST, retry_count=1)
@@ -255,7 +232,7 @@ def test_telloDrone_flies_the_emulator(tello):
 
 @pytest.mark.skipif(not h264_available(), reason="PyAV has no libx264: the emulator streams no video")
 def test_djitellopy_frame_reader_decodes_the_downward_camera(tello):
-    if not _port_free(11111):
+    if not port_free(11111):
         pytest.skip("UDP port 11111 is busy")
     emu, drone, clock = make_rig(tello, video=True, wind_accel_std=0.0)
     try:
