@@ -126,6 +126,8 @@ class Mission:
         self._resume_after_recover = State.NEXT
         self._last_vision_t = -math.inf
         self._battery_at_takeoff = (0.0, 100)
+        self._planned = False
+        self._legs: dict[int, tuple[float, float]] = {}
         self._label_err_xy: list[np.ndarray] = []
         self._label_err_z: list[np.ndarray] = []
 
@@ -303,9 +305,13 @@ class Mission:
         tour = plan_tour(self.remaining, start, self.drone.profile, keep_out=self.grid.keep_out, seed=self.seed,
                          bounds=self.grid.geofence)
         self.remaining = list(tour.order)
-        self.stats.tour_cost_s += tour.cost_s
-        self.stats.tour_lower_bound_s += tour.lower_bound_s
-        self.stats.tour_length_m += tour.length_m
+        # A replan (after a battery swap or a resume) covers only what is left: count each leg when it is
+        # flown, and hold it against the bound of the first plan of this segment (the whole problem).
+        self._legs = {t.point_id: (leg_s, float(np.linalg.norm(np.diff(np.asarray(leg), axis=0), axis=1).sum()))
+                      for t, leg_s, leg in zip(tour.order, tour.leg_s, tour.legs, strict=True)}
+        if not self._planned:
+            self.stats.tour_lower_bound_s = tour.lower_bound_s
+        self._planned = True
         log.info("%s", tour.report())
 
     def _next(self) -> None:
@@ -439,6 +445,9 @@ class Mission:
                                        {sid: np.abs(np.array([f.csi for f in fr])) for sid, fr in best.items() if fr})
         self.remaining.pop(0)
         self.stats.points_done += 1
+        leg_s, leg_m = self._legs.get(target.point_id, (0.0, 0.0))
+        self.stats.tour_cost_s += leg_s
+        self.stats.tour_length_m += leg_m
         if self.progress:
             self.progress(len(self.targets) - len(self.remaining), len(self.targets))
         note = f", sensors {missing} recorded missing" if missing else f", sensors {short} short" if short else ""
@@ -474,7 +483,7 @@ class Mission:
             self.waypoints = list(self._route(here, self.target.xyz))
         elif back == State.NEXT and not self.remaining:
             back = State.RETURN_LAND
-        if back == State.NEXT and self.stats.tour_cost_s == 0.0:
+        if back == State.NEXT and not self._planned:
             self._plan()
         self._transition(back, f"markers back in view ({self.pose.n_markers} markers)")
 
