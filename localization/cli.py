@@ -245,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"localize: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `localize live ... | head`: the reader left, nothing to report
+        return 0
 
 
 if __name__ == "__main__":
