@@ -62,6 +62,7 @@ class TrainConfig:
     share_levels: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
     f_h: int = 128
     hidden: int = 128
+    fusion: str = "concat"  # SiS fused head: "mean" or "concat" (localization.models.sis.FUSIONS)
     seed: int = 0
     progress: bool = True
     eval_batch_size: int = 4096
@@ -98,10 +99,12 @@ def parse_kind(kind: str) -> tuple[str, str]:
     raise ValueError(f"unknown model kind {kind!r}; expected sis-<b> or single-task-<b>, b in {BACKBONES}")
 
 
-def make_model(kind: str, n_sensors: int, f: int, f_h: int = 128, hidden: int = 128) -> SisModel | SingleTaskModel:
+def make_model(kind: str, n_sensors: int, f: int, f_h: int = 128, hidden: int = 128,
+               fusion: str = "concat") -> SisModel | SingleTaskModel:
     family, backbone = parse_kind(kind)
-    cls = SisModel if family == "sis" else SingleTaskModel
-    return cls(backbone=backbone, n_sensors=n_sensors, f=f, f_h=f_h, hidden=hidden)
+    if family == "sis":
+        return SisModel(backbone=backbone, n_sensors=n_sensors, f=f, f_h=f_h, hidden=hidden, fusion=fusion)
+    return SingleTaskModel(backbone=backbone, n_sensors=n_sensors, f=f, f_h=f_h, hidden=hidden)
 
 
 @dataclass
@@ -219,7 +222,7 @@ def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConf
         raise ValueError(f"train_model: empty split (train {len(X)}, validation {len(X_val)})")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    model = make_model(kind, X.shape[1], X.shape[2], config.f_h, config.hidden)
+    model = make_model(kind, X.shape[1], X.shape[2], config.f_h, config.hidden, config.fusion)
     model.set_normalisation(*_normalisation(X, mask, y))
     is_sis = family == "sis"
     trained = Trained(kind=kind, model=model, config=config, n_train=len(X))
@@ -317,7 +320,8 @@ def load_checkpoint(path: str | os.PathLike) -> Trained:
         kind = payload["kind"]
         settings = payload["model_settings"]
         parse_kind(kind)
-        model = make_model(kind, settings["n_sensors"], settings["f"], settings["f_h"], settings["hidden"])
+        model = make_model(kind, settings["n_sensors"], settings["f"], settings["f_h"], settings["hidden"],
+                           settings.get("fusion", "mean"))
         if settings.get("backbone") != parse_kind(kind)[1]:
             raise ValueError(f"model_settings backbone {settings.get('backbone')!r} does not match kind {kind!r}")
         model.load_state_dict(payload["state_dict"], strict=True)

@@ -7,10 +7,17 @@ in SiS, also excluded by the mask, so its (meaningless) amplitudes can never lea
 SiS forward, per sample:
     h_s     = F_e(x_s) + e_s                       shared extractor, learned sensor embedding e_s (added)
     Yhat_s  = F_r(h_s)                             per-sensor task: a position from that sensor alone (B, S, 3)
-    alpha_0 = 1 / (1 + sum_t w_t m_t)              fixed-weight "null" slot
-    alpha_s = w_s m_s / (1 + sum_t w_t m_t)        sensor s's share, w_s = softplus(a_s) > 0
-    z       = alpha_0 z_0 + sum_s alpha_s h_s      weighted masked mean of the sensor features
-    fused   = F_f(z)                               final position (B, 3)
+    z       = [g_1, ..., g_S],  g_s = w_s m_s h_s + (1 - m_s) z_0     (fusion="concat", the default)
+    fused   = F_f(z)                               final position (B, 3); w_s = softplus(a_s) > 0
+
+    The first formulation, kept as fusion="mean", pooled a weighted mean instead:
+    alpha_0 = 1 / (1 + sum_t w_t m_t) (a fixed-weight "null" slot), alpha_s = w_s m_s / (1 + sum_t w_t m_t),
+    z = alpha_0 z_0 + sum_s alpha_s h_s. Measured on simulated sessions it lost badly (mean error 1.85 m
+    against 0.94 m for "concat" and 1.13 m for the single-task model, 5k training samples, 8 epochs): a mean
+    over sensors throws away which sensor saw what, i.e. the joint three-sensor pattern that locates the
+    drone. With "concat" each sensor keeps its slot, a missing sensor shows the learned null feature z_0,
+    and w_s scales the slot; the L1 term and the head's weight decay together pin its scale (the
+    argument below is for "mean").
 
 Why this fusion, and why w_s is identifiable (the L1 term must mean something):
     * sum_s w_s m_s h_s / sum_s w_s m_s is invariant to w -> c w, so an L1 penalty would only shrink every w_s
@@ -49,6 +56,10 @@ from torch import nn
 from localization.models.backbones import make_backbone
 
 _STD_FLOOR = 1e-6
+# "mean": w-weighted mean of the sensor features (the formulation above); "concat": each sensor keeps its
+# own slot of the fused head's input, gated by w_s m_s (a missing sensor shows the null feature), so the
+# head sees the joint three-sensor pattern. w_s is then pinned only by the L1 term and weight decay.
+FUSIONS = ("mean", "concat")
 
 
 def _mlp(f_in: int, hidden: int, f_out: int = 3) -> nn.Sequential:
@@ -104,15 +115,19 @@ class SisModel(_Normalised):
         f_h: int = 128,
         hidden: int = 128,
         init_weight: float = 1.0,
+        fusion: str = "concat",
     ):
         super().__init__(n_sensors, f)
+        if fusion not in FUSIONS:
+            raise ValueError(f"SisModel: fusion must be one of {FUSIONS}, got {fusion!r}")
         self.settings = {"backbone": backbone, "n_sensors": n_sensors, "f": f, "f_h": f_h, "hidden": hidden,
-                         "init_weight": init_weight}
+                         "init_weight": init_weight, "fusion": fusion}
+        self.fusion = fusion
         self.extractor = make_backbone(backbone, f_h=f_h, in_channels=1)
         self.sensor_embedding = nn.Parameter(0.02 * torch.randn(n_sensors, f_h))
         self.sensor_head = _mlp(f_h, hidden)
         self.null_feature = nn.Parameter(torch.zeros(f_h))
-        self.fused_head = _mlp(f_h, hidden)
+        self.fused_head = _mlp(f_h if fusion == "mean" else n_sensors * f_h, hidden)
         # softplus keeps w_s > 0 and smooth; the raw parameter is unconstrained.
         self.raw_sensor_weight = nn.Parameter(torch.full((n_sensors,), _inverse_softplus(init_weight)))
 
@@ -132,8 +147,13 @@ class SisModel(_Normalised):
         h = self.features(x, mask)
         per_sensor = self._to_metres(self.sensor_head(h))
         gate = self.sensor_weights() * mask.to(h.dtype)  # (B, S)
-        denominator = 1.0 + gate.sum(dim=1, keepdim=True)  # the null slot has fixed weight 1
-        pooled = (self.null_feature + torch.einsum("bs,bsh->bh", gate, h)) / denominator
+        if self.fusion == "concat":  # keep each sensor's slot: a missing one shows the learned null feature
+            present = mask.to(h.dtype)[:, :, None]
+            slots = gate[:, :, None] * h + (1.0 - present) * self.null_feature
+            pooled = slots.reshape(h.shape[0], -1)
+        else:
+            denominator = 1.0 + gate.sum(dim=1, keepdim=True)  # the null slot has fixed weight 1
+            pooled = (self.null_feature + torch.einsum("bs,bsh->bh", gate, h)) / denominator
         fused = self._to_metres(self.fused_head(pooled))
         return fused, per_sensor
 
