@@ -5,7 +5,8 @@
 Prints frames/s of the vectorised path (`CsiWorld.frames`) and the per-frame path (`CsiWorld.frame`),
 the real-data statistics of section 11 measured on simulated raw amplitudes, and 1-NN fingerprinting
 across sessions (train session 0, test session 1) with raw and gain-compensated amplitudes. The
-compensation is the paper's absolute DAC, computed inline: amplitude / 10^((agc + fft/4) / 20).
+compensation is the paper's absolute DAC (`localization.signal.compensate`): amplitude / 10^((agc + fft/4) / 20),
+times a fixed reference gain (a constant: it does not change nearest-neighbour matching).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 
 from collector.grid import Grid, load_grid
 from collector.sim.world import CsiWorld, WorldSettings
+from localization.signal import compensate
 
 ROOT = Path(__file__).resolve().parents[1]
 HOVER_OFFSET_M = 0.003  # where the drone settles at each visit (per axis std)
@@ -63,7 +65,7 @@ def capture(grid: Grid, settings: WorldSettings, frames_per_point: int, rng: np.
         out = {key: np.concatenate([v[key] for v in visits]) for key in ("csi", "agc_gain", "fft_gain", "lost")}
         amp = np.abs(out["csi"][:, FIRST_VALID:]).astype(np.float64)
         raw.append(amp)
-        comp.append(amp * 10.0 ** (-(out["agc_gain"] + out["fft_gain"] / 4.0) / 20.0)[:, None])
+        comp.append(compensate(amp, out["agc_gain"], out["fft_gain"], "absolute")[0])
         lost |= out["lost"]
     return {"raw": np.concatenate(raw, 1), "comp": np.concatenate(comp, 1), "lost": lost,
             "point": np.repeat(np.arange(len(targets)), k), "targets": targets}
