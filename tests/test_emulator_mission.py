@@ -1,6 +1,7 @@
 """`collect --drone tello --tello-host 127.0.0.1`: stock djitellopy flies a small mission against the Tello
 emulator (commands, state packets and H.264 video over real UDP), with the simulated sensors."""
 
+import gc
 import logging
 from pathlib import Path
 
@@ -24,6 +25,10 @@ def test_small_mission_through_djitellopy_and_the_emulator(tmp_path):
         dt.drones.pop("127.0.0.1", None)  # a stale entry from an earlier Tello in this process
         result = collect(CollectOptions(grid=ROOT / "grids" / "quick.yaml", drone="tello", tello_host="127.0.0.1",
                                         emulator_speed=3.0, out=tmp_path, progress=False, rerun=False))
+        # djitellopy keeps one reply list per host IP and a Tello's __del__ deletes it: finalise ours now,
+        # not in the middle of a later test's Tello on the same IP.
+        gc.collect()
+        dt.drones.pop("127.0.0.1", None)
     run = read_run(result.run_dir)
     assert run.meta["status"] == "complete" and run.meta["drone"] == "tello"
     assert len(run.meta["progress"]["done"]) == len(run.grid.targets())
