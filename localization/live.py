@@ -143,7 +143,8 @@ class LiveLocalizer:
         self.tol = 0.5 / self.rate_hz
         self.lost_after_s = lost_after_s if lost_after_s is not None else max(0.2, 10.0 / self.rate_hz)
         self.all_silent_s = max(1.0, self.lost_after_s)
-        pre = preprocess or Preprocess(causal=True)
+        # The checkpoint records how its training data was cleaned (`localize train`): the same, causally.
+        pre = preprocess or Preprocess(**{**trained.meta.get("preprocess", {}), "causal": True})
         self.streams = {s: _Stream(s, pre, t_start, outlier_window) for s in self.sensor_ids}
         self.pending: deque[Estimate] = deque()
         self._ready: list[Estimate] = []  # settled by later frames, predicted at the next poll
