@@ -54,7 +54,7 @@ def _runs_or_default(runs: list[Path] | None, what: str) -> list[Path]:
 
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
-    from localization.evaluate import EvalSettings, run_experiments, write_report
+    from localization.evaluate import EvalSettings, default_jobs, run_experiments, write_report
     from localization.train import TrainConfig
 
     train = _runs_or_default(a.train, "evaluate")
@@ -62,10 +62,13 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     for m in models:
         zoo.make(m)  # unknown names fail now, not after an hour of training
     exps = tuple(a.experiments.split(",")) if a.experiments else EvalSettings.experiments
-    cfg = TrainConfig.paper(progress=False) if a.paper else TrainConfig(progress=False)
-    s = EvalSettings(models=models, seeds=a.seeds, experiments=exps, train_config=cfg,
+    s = EvalSettings(models=models, seeds=a.seeds, experiments=exps,
                      max_train=None if a.full else a.max_train, max_test=None if a.full else a.max_test,
-                     side_seeds=a.side_seeds)
+                     side_seeds=a.side_seeds, jobs=a.jobs or default_jobs())
+    if a.paper:
+        s.train_config = TrainConfig.paper(progress=False)
+    if a.full:
+        s.side_max_train = None
     t0 = time.perf_counter()
     results = run_experiments(train, a.test, s, log=lambda m: print(m, flush=True))
     report = write_report(results, a.out)
@@ -179,6 +182,7 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--max-test", type=int, default=10_000, help="subsample the test set to N samples")
     e.add_argument("--full", action="store_true", help="use every sample (no subsampling)")
     e.add_argument("--paper", action="store_true", help="the paper's training preset (Adam 1e-4, batch 32, 400 epochs)")
+    e.add_argument("--jobs", type=int, help="trainings run side by side, one process each (default: one per core)")
     e.add_argument("--out", type=Path, default=Path("reports/latest"), help="report folder (default reports/latest)")
     e.set_defaults(func=cmd_evaluate)
 

@@ -15,11 +15,16 @@ paper's N = 10,000 samples and the test set to 10,000 (`--full` uses everything)
 from __future__ import annotations
 
 import json
+import os
 import time
-from dataclasses import dataclass, field, replace
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+import torch
+from threadpoolctl import threadpool_limits
 
 from localization.dataset import Dataset, DatasetSettings, load_dataset
 from localization.metrics import cdf, errors, localization_metrics
@@ -42,10 +47,11 @@ class EvalSettings:
     max_train: int | None = 10_000
     max_test: int | None = 10_000
     # The fast preset, shortened for the many trainings of a report (early stopping still decides).
-    train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=12, patience=4, progress=False))
+    train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=16, patience=5, progress=False))
     side_seeds: int = 1  # seeds for experiments 2-5 (the headline experiment 1 uses `seeds`)
     side_max_train: int | None = 5_000  # experiments 2-5 train on at most this many samples
     baseline_kwargs: dict = field(default_factory=dict)  # e.g. {"loclite": {"epochs": 20}}
+    jobs: int = 1  # worker processes for the trainings (`localize evaluate` uses one per core)
 
 
 @dataclass
@@ -84,7 +90,7 @@ def prepare(train_runs: list[Path], test_runs: list[Path] | None, preprocess: Pr
 
 
 def fit_and_score(name: str, data: Data, seed: int, s: EvalSettings, train: Dataset | None = None,
-                  test_mask: np.ndarray | None = None) -> dict:
+                  test_mask: np.ndarray | None = None, keep_model: bool = False) -> dict:
     train = train if train is not None else data.train
     model = zoo.make(name, s.train_config, **s.baseline_kwargs.get(name, {}))
     t0 = time.perf_counter()
@@ -102,7 +108,8 @@ def fit_and_score(name: str, data: Data, seed: int, s: EvalSettings, train: Data
     if w is not None:
         m["sensor_weights"] = [float(v) for v in np.asarray(w).ravel()]
     m["_errors"] = errors(data.test.y[rows], pred)
-    m["_model"] = model
+    if keep_model:
+        m["_model"] = model
     return m
 
 
@@ -119,10 +126,52 @@ def summarise(runs: list[dict]) -> dict:
     return out
 
 
+def default_jobs() -> int:
+    """Worker processes for the trainings: one per core (each trains with one thread), at most 8."""
+    return max(1, min(8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+
+
+def _init_worker() -> None:
+    # Small models train faster as one-thread processes side by side than as one process with many threads.
+    torch.set_num_threads(1)
+    threadpool_limits(1)
+
+
+class _Runner:
+    """Runs fit_and_score jobs: in `jobs` worker processes, or inline (jobs 1). Results come back as futures."""
+
+    def __init__(self, jobs: int):
+        self.pool = None
+        if jobs > 1:
+            self.pool = ProcessPoolExecutor(jobs, mp_context=get_context("spawn"), initializer=_init_worker)
+
+    def submit(self, *args, **kwargs) -> Future:
+        if self.pool is not None:
+            return self.pool.submit(fit_and_score, *args, **kwargs)
+        future: Future = Future()
+        future.set_result(fit_and_score(*args, **kwargs))
+        return future
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
 def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: EvalSettings,
                     log=print) -> dict:
+    """Every selected experiment; all trainings are queued first and run on `s.jobs` workers."""
+    runner = _Runner(s.jobs)
+    try:
+        return _run_experiments(train_runs, test_runs, s, log, runner)
+    finally:
+        runner.close()
+
+
+def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: EvalSettings, log,
+                     runner: _Runner) -> dict:
     t_start = time.perf_counter()
-    results: dict = {"experiments": {}, "seeds": list(range(s.seeds)), "side_seeds": list(range(s.side_seeds))}
+    results: dict = {"experiments": {}, "seeds": list(range(s.seeds)), "side_seeds": list(range(s.side_seeds)),
+                     "train_config": asdict(s.train_config), "jobs": s.jobs}
     base = prepare(train_runs, test_runs, Preprocess(), s)
     if len(base.train) == 0 or len(base.test) == 0:
         raise ValueError(f"no samples to train or test on ({base.note})")
@@ -133,19 +182,7 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
     log(f"data: {base.note}")
     curves: dict = {}
     side = range(s.side_seeds)
-
-    def exp(name: str) -> bool:
-        return name in s.experiments
-
-    if exp("models"):
-        table = {}
-        for name in s.models:
-            runs = [fit_and_score(name, base, seed, s) for seed in range(s.seeds)]
-            table[name] = summarise(runs)
-            curves.setdefault("models", {})[name] = np.concatenate([r["_errors"] for r in runs])
-            log(f"[models] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m "
-                f"(+- {table[name]['std']['mean_error_m']:.3f}) over seeds {list(range(s.seeds))}")
-        results["experiments"]["models"] = table
+    exp = s.experiments.__contains__
 
     def side_data(data: Data) -> Data:
         """Experiments 2-5 train on at most `side_max_train` samples (same test set)."""
@@ -156,23 +193,61 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
     if len(side_base.train) < len(base.train):
         results["data"]["side_note"] = (f"experiments 2-5 train on {len(side_base.train)} of the "
                                         f"{len(base.train)} training samples")
-    side_ref: dict[int, dict] = {}
 
-    def sis(seed: int, data: Data | None = None, **kw) -> dict:
-        """SiS-MobileNet for the side experiments; the reference run (no arguments) is trained once per seed."""
-        if data is None and not kw and seed in side_ref:
-            return side_ref[seed]
-        r = fit_and_score("sis-mobilenet", data or side_base, seed, s, **kw)
-        if data is None and not kw:
-            side_ref[seed] = r
-        return r
+    # Queue every training first (so the workers never wait on the bookkeeping), then collect in order.
+    jobs: dict[tuple, Future] = {}
+    if exp("models"):
+        for name in s.models:
+            for seed in range(s.seeds):
+                jobs["models", name, seed] = runner.submit(name, base, seed, s)
+    needs_ref = exp("ablation") or exp("train_share") or exp("sensors")
+    for seed in side if needs_ref else ():  # the side experiments' reference SiS-MobileNet, trained once per seed
+        jobs["ref", seed] = runner.submit("sis-mobilenet", side_base, seed, s, keep_model=exp("sensors"))
+    if exp("ablation"):
+        for variant in ("none", "dac", "hampel"):
+            data = side_data(prepare(train_runs, test_runs, Preprocess.ablation(variant), s))
+            for seed in side:
+                jobs["ablation", variant, seed] = runner.submit("sis-mobilenet", data, seed, s)
+    if exp("train_share"):
+        for share in SHARES[:-1]:
+            for seed in side:
+                idx = subsample(np.arange(len(side_base.train)), share, seed)
+                jobs["train_share", share, seed] = runner.submit("sis-mobilenet", side_base, seed, s,
+                                                                 train=side_base.train.subset(idx))
+    configs = [c for c in SENSOR_CONFIGS if set(c) <= set(base.train.sensor_ids)] if exp("sensors") else []
+    test_masks = {}
+    for cfg in configs:
+        keep = np.array([sid in cfg for sid in base.train.sensor_ids])
+        test_masks[cfg] = base.test.mask & keep[None, :]
+        if set(cfg) == set(base.train.sensor_ids):
+            continue  # trained for every sensor: that is the reference run
+        data_cfg = Data(side_base.train.with_sensors(cfg), base.val.with_sensors(cfg), base.test, base.note)
+        for seed in side:
+            jobs["sensors", cfg, seed] = runner.submit("sis-mobilenet", data_cfg, seed, s, test_mask=test_masks[cfg])
+    if exp("held_out_points"):
+        pool = list(train_runs) + list(test_runs or [])
+        held = side_data(prepare(pool, None, Preprocess(), s, split="points"))
+        for name in ("sis-mobilenet", "knn"):
+            for seed in side:
+                jobs["held_out_points", name, seed] = runner.submit(name, held, seed, s)
+
+    def collect(key: tuple, seeds) -> list[dict]:
+        return [jobs[(*key, seed)].result() for seed in seeds]
+
+    if exp("models"):
+        table = {}
+        for name in s.models:
+            runs = collect(("models", name), range(s.seeds))
+            table[name] = summarise(runs)
+            curves.setdefault("models", {})[name] = np.concatenate([r["_errors"] for r in runs])
+            log(f"[models] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m "
+                f"(+- {table[name]['std']['mean_error_m']:.3f}) over seeds {list(range(s.seeds))}")
+        results["experiments"]["models"] = table
 
     if exp("ablation"):
         table = {}
         for variant in ("none", "dac", "hampel", "both"):
-            data = None if variant == "both" else side_data(
-                prepare(train_runs, test_runs, Preprocess.ablation(variant), s))
-            runs = [sis(seed, data) for seed in side]
+            runs = collect(("ref",) if variant == "both" else ("ablation", variant), side)
             table[variant] = summarise(runs)
             curves.setdefault("ablation", {})[variant] = np.concatenate([r["_errors"] for r in runs])
             log(f"[ablation] {variant}: mean error {table[variant]['mean']['mean_error_m']:.3f} m")
@@ -181,53 +256,30 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
     if exp("train_share"):
         table = {}
         for share in SHARES:
-            runs = []
-            for seed in side:
-                if share == 1.0:
-                    runs.append(sis(seed))
-                else:
-                    idx = subsample(np.arange(len(side_base.train)), share, seed)
-                    runs.append(sis(seed, train=side_base.train.subset(idx)))
-            table[f"{int(share * 100)}%"] = summarise(runs)
-            log(f"[train_share] {share:.0%}: mean error {table[f'{int(share * 100)}%']['mean']['mean_error_m']:.3f} m")
+            key = f"{int(share * 100)}%"
+            table[key] = summarise(collect(("ref",) if share == 1.0 else ("train_share", share), side))
+            log(f"[train_share] {share:.0%}: mean error {table[key]['mean']['mean_error_m']:.3f} m")
         results["experiments"]["train_share"] = table
 
     if exp("sensors"):
-        ids = base.train.sensor_ids
         one, per = {}, {}
-        for cfg in SENSOR_CONFIGS:
-            if not set(cfg) <= set(ids):
-                continue
+        for cfg in configs:
             key = "{" + ",".join(map(str, cfg)) + "}"
-            keep = np.array([sid in cfg for sid in ids])
-            test_mask = base.test.mask & keep[None, :]
-            runs = []
-            for seed in side:
-                ref = sis(seed)
-                r = _score_existing(ref["_model"], base, test_mask, seed)
-                runs.append(r)
-            one[key] = summarise(runs)
-            train_cfg = side_base.train.with_sensors(cfg)
-            data_cfg = Data(train_cfg, base.val.with_sensors(cfg), base.test, base.note)
-            per[key] = summarise([fit_and_score("sis-mobilenet", data_cfg, seed, s, test_mask=test_mask)
-                                  for seed in side])
+            one[key] = summarise([_score_existing(r["_model"], base, test_masks[cfg], r["seed"])
+                                  for r in collect(("ref",), side)])
+            per[key] = summarise(collect(("sensors", cfg) if ("sensors", cfg, 0) in jobs else ("ref",), side))
             log(f"[sensors] {key}: one model {one[key]['mean']['mean_error_m']:.3f} m, "
                 f"trained for it {per[key]['mean']['mean_error_m']:.3f} m")
         results["experiments"]["sensors"] = {"one_model": one, "per_config": per}
 
     if exp("held_out_points"):
-        if test_runs:
-            pool = list(train_runs) + list(test_runs)
-        else:
-            pool = list(train_runs)
-        data = side_data(prepare(pool, None, Preprocess(), s, split="points"))
         table = {}
         for name in ("sis-mobilenet", "knn"):
-            runs = [fit_and_score(name, data, seed, s) for seed in side]
+            runs = collect(("held_out_points", name), side)
             table[name] = summarise(runs)
             curves.setdefault("held_out_points", {})[name] = np.concatenate([r["_errors"] for r in runs])
             log(f"[held_out_points] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m")
-        table["note"] = data.note
+        table["note"] = held.note
         results["experiments"]["held_out_points"] = table
 
     results["wall_s"] = round(time.perf_counter() - t_start, 1)

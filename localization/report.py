@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 COLUMNS = (("mean_error_m", "mean [m]"), ("median_error_m", "median [m]"), ("p90_error_m", "p90 [m]"),
-           ("rmse_m", "RMSE [m]"), ("mse_m2", "MSE [m²]"), ("r2", "R²"))
+           ("rmse_m", "RMSE [m]"), ("mse_m2", "MSE [m²]"), ("r2", "R²"), ("train_wall_s", "train [s]"))
 
 
 def _row(name: str, summary: dict) -> str:
@@ -84,6 +84,9 @@ def render(metrics: dict, curves: dict, out: Path) -> None:
              (d["side_note"] + "." if d.get("side_note") else ""),
              f"Training runs: {', '.join(d['train_runs'])}" + (f"; test runs: {', '.join(d['test_runs'])}"
                                                                if d["test_runs"] else "") + ".",
+             "Subsampling: the paper trained on N = 10,000 samples; by default each model here trains on at most "
+             "10,000 (experiments 2-5 on the smaller cap above) and is scored on at most 10,000 test samples, drawn at "
+             "random with a fixed seed. `localize evaluate --full` uses every sample.",
              f"Seeds: {metrics['seeds']} for experiment 1, {metrics['side_seeds']} for experiments 2-5. "
              f"Wall time: {metrics['wall_s']:.0f} s. Models are early-stopped on a validation split cut from the "
              "training data; the test set is used only for these numbers. Errors are 3-D Euclidean, metres; "
@@ -97,7 +100,11 @@ def render(metrics: dict, curves: dict, out: Path) -> None:
                       + ", ".join(f"sensor {s}: {v:.3f}" for s, v in zip(d["sensor_ids"], w, strict=False)), ""]
     if "ablation" in ex:
         _bar_figure(ex["ablation"], "Ablation (SiS-MobileNet)", out / "ablation.png", "preprocessing")
-        lines += ["## 2. Ablation: DAC and Hampel", "", table(ex["ablation"], "preprocessing"), "",
+        lines += ["## 2. Ablation: DAC and Hampel", "",
+                  "`dac`: dynamic AGC compensation (absolute form). `hampel`: the paper's \"Hampel filtering and "
+                  "outlier handling\": Hampel over time per subcarrier and whole-frame outliers (bursts, clipped, "
+                  "invalid frames) dropped. `none` feeds the amplitudes as received.", "",
+                  table(ex["ablation"], "preprocessing"), "",
                   "![ablation](ablation.png)", ""]
     if "train_share" in ex:
         _bar_figure(ex["train_share"], "Training share (SiS-MobileNet)", out / "train_share.png", "share of training")

@@ -248,13 +248,18 @@ class Preprocess:
 
     @classmethod
     def ablation(cls, name: str) -> Preprocess:
-        """The paper's ablation settings: "none", "dac", "hampel", "both" (frame outliers stay on)."""
+        """The paper's ablation settings: "none", "dac", "hampel", "both".
+
+        The paper's second stage is "Hampel filtering and outlier handling" (REFERENCE section 1), so the
+        "hampel" arm switches both on together (Hampel over time and whole-frame outliers) and "none" / "dac"
+        keep every frame as received.
+        """
         table = {"none": ("off", False), "dac": ("absolute", False),
                  "hampel": ("off", True), "both": ("absolute", True)}
         if name not in table:
             raise ValueError(f"Preprocess.ablation: name must be one of {sorted(table)}, got {name!r}")
-        dac, ham = table[name]
-        return cls(dac=dac, hampel=ham)
+        dac, clean = table[name]
+        return cls(dac=dac, hampel=clean, frame_outliers=clean)
 
 
 def preprocess_stream(

@@ -9,7 +9,9 @@ How the SiS multi-task training is realised (the single-task baseline gets none 
     * training-set-size tasks: every training row gets a fixed random rank u_i in [0, 1); each batch draws a share
       q from `share_levels` and trains only on its rows with u_i < q. The subsets are nested (25 % within 50 %
       within ...), so the same weights are fitted on the 25 % set, the 50 % set, ... jointly, and rows in the small
-      shares are seen more often (expected weight P(q > u_i)). Set share_levels=(1.0,) to switch it off.
+      shares are seen more often (expected weight P(q > u_i)). Only a `share_task_prob` share of the batches is a
+      sample-size task (the rest use every row): measured on simulated sessions, a size task in every batch left
+      the top quarter of the data seen 4x less and cost 0.09 m of mean error. share_levels=(1.0,) switches it off.
     * sample weights v and the sensor L1 penalty: see localization.models.sis.
 
 The validation split always comes from the caller's training data; the best epoch is chosen on it (val RMSE)
@@ -49,7 +51,7 @@ class TrainConfig:
     """Training settings; the defaults are the `fast` preset (minutes on 2 cores)."""
 
     epochs: int = 30
-    batch_size: int = 256
+    batch_size: int = 64  # more optimiser steps per epoch: at 10k samples, 256 left SiS under-fitted
     lr: float = 3e-3
     schedule: str = "onecycle"
     weight_decay: float = 1e-4
@@ -58,11 +60,15 @@ class TrainConfig:
     lambda_v: float = 0.1
     tau: float = 1.0
     per_sensor_weight: float = 1.0
-    moddrop_prob: float = 0.5
+    moddrop_prob: float = 0.2  # 0.5 cost accuracy with all sensors present (simulated sessions)
     share_levels: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
+    share_task_prob: float = 0.25  # share of batches that are sample-size tasks
     f_h: int = 128
-    hidden: int = 128
+    hidden: int = 512  # head width: the fused head maps 3 x 128 features to a position; 128 under-fitted
     fusion: str = "concat"  # SiS fused head: "mean" or "concat" (localization.models.sis.FUSIONS)
+    # Session-to-session receive gain drift (re-seated antenna, temperature): each training row's sensors are
+    # scaled by an independent random gain of this rms in dB, so a model cannot lean on one session's level.
+    gain_jitter_db: float = 0.5
     seed: int = 0
     progress: bool = True
     eval_batch_size: int = 4096
@@ -86,6 +92,10 @@ class TrainConfig:
                              f"{self.batch_size}, {self.lr})")
         if not self.share_levels or any(not 0 < q <= 1 for q in self.share_levels):
             raise ValueError(f"TrainConfig.share_levels: each share must be in (0, 1], got {self.share_levels}")
+        if self.gain_jitter_db < 0:
+            raise ValueError(f"TrainConfig.gain_jitter_db: must be >= 0, got {self.gain_jitter_db}")
+        if not 0 <= self.share_task_prob <= 1:
+            raise ValueError(f"TrainConfig.share_task_prob: must be in [0, 1], got {self.share_task_prob}")
         if not 0 <= self.moddrop_prob <= 1:
             raise ValueError(f"TrainConfig.moddrop_prob: must be in [0, 1], got {self.moddrop_prob}")
 
@@ -191,6 +201,15 @@ def moddrop(mask: np.ndarray, rng: np.random.Generator, prob: float) -> np.ndarr
     return out
 
 
+def share_task(idx: np.ndarray, share_rank: np.ndarray, rng: np.random.Generator, config: TrainConfig) -> np.ndarray:
+    """The rows of one batch a sample-size task trains on: with probability share_task_prob, only those whose fixed
+    rank u_i is below a share q drawn from share_levels (nested subsets); otherwise (or if < 2 rows remain) all."""
+    if rng.random() >= config.share_task_prob:
+        return idx
+    in_share = idx[share_rank[idx] < rng.choice(config.share_levels)]
+    return in_share if len(in_share) > 1 else idx
+
+
 def _param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
     """Decay conv/linear weights only: not biases, norms, sensor weights/embeddings or the null feature."""
     decay, no_decay = [], []
@@ -243,12 +262,14 @@ def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConf
             idx = order[b * config.batch_size:(b + 1) * config.batch_size]
             batch_mask = mask[idx]
             if is_sis:
-                in_share = idx[share_rank[idx] < rng.choice(config.share_levels)]
-                idx = in_share if len(in_share) > 1 else idx
+                idx = share_task(idx, share_rank, rng, config)
                 batch_mask = moddrop(mask[idx], rng, config.moddrop_prob)
             if len(idx) < 2:  # BatchNorm needs two rows; a lone trailing row is simply skipped
                 continue
             xb, mb, yb = X_t[idx], torch.from_numpy(batch_mask), y_t[idx]
+            if config.gain_jitter_db > 0:
+                gain_db = rng.normal(0.0, config.gain_jitter_db, size=(len(idx), X.shape[1], 1))
+                xb = xb * torch.from_numpy((10.0 ** (gain_db / 20.0)).astype(np.float32))
             if is_sis:
                 fused, per_sensor = model(xb, mb)
                 loss, _ = sis_loss(fused, per_sensor, yb, mb, model.sensor_weights(), config.lambda_s,

@@ -180,7 +180,9 @@ def test_preprocess_stream_steps_switch_off():
 
 def test_preprocess_settings_validate():
     assert Preprocess.ablation("both") == Preprocess(dac="absolute", hampel=True)
-    assert Preprocess.ablation("none").dac == "off" and not Preprocess.ablation("none").hampel
+    none = Preprocess.ablation("none")
+    assert none.dac == "off" and not none.hampel and not none.frame_outliers  # raw frames, every one kept
+    assert Preprocess.ablation("hampel").frame_outliers and Preprocess.ablation("hampel").dac == "off"
     with pytest.raises(ValueError, match="ablation"):
         Preprocess.ablation("all")
     with pytest.raises(ValueError, match="dac"):

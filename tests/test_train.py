@@ -13,6 +13,7 @@ from localization.train import (
     moddrop,
     parse_kind,
     save_checkpoint,
+    share_task,
     train_model,
 )
 
@@ -33,7 +34,8 @@ def synthetic(n: int, seed: int, noise_sensor: int | None = NOISE_SENSOR):
     return X.astype(np.float32), np.ones((n, 3), bool), y
 
 
-TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience=None, progress=False)
+TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience=None, progress=False,
+                   moddrop_prob=0.5, gain_jitter_db=0.0)  # many subsets shown: the noise sensor's weight moves clearly
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +92,24 @@ def test_moddrop_keeps_at_least_one_present_sensor():
     assert not (out & ~mask).any()  # never switches on an absent sensor
     assert (out.sum(axis=1) < mask.sum(axis=1)).mean() > 0.3  # it really drops sensors
     assert (moddrop(mask, rng, prob=0.0) == mask).all()
+
+
+def test_share_tasks_train_on_nested_subsets_in_some_batches():
+    rng = np.random.default_rng(0)
+    rank = rng.random(10_000)
+    idx = np.arange(256)
+    always = TrainConfig(share_task_prob=1.0, share_levels=(0.25,))
+    assert (rank[share_task(idx, rank, rng, always)] < 0.25).all()
+    assert len(share_task(idx, rank, rng, always)) < 100
+    never = TrainConfig(share_task_prob=0.0)
+    assert (share_task(idx, rank, rng, never) == idx).all()
+    some = TrainConfig(share_task_prob=0.25, share_levels=(0.5,))
+    full = sum(len(share_task(idx, rank, rng, some)) == len(idx) for _ in range(400))
+    assert 240 < full < 360  # about 75 % of the batches use every row
+    with pytest.raises(ValueError, match="share_task_prob"):
+        TrainConfig(share_task_prob=1.5)
+    with pytest.raises(ValueError, match="gain_jitter_db"):
+        TrainConfig(gain_jitter_db=-1.0)
 
 
 def test_checkpoint_round_trip_identical_predictions(trained_sis, data, tmp_path):
