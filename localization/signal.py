@@ -104,12 +104,19 @@ def _windows(x: np.ndarray, window: int, causal: bool) -> np.ndarray:
 
 
 def _median(w: np.ndarray) -> np.ndarray:
-    # np.median is much faster; nanmedian only where padding or missing values exist.
-    if np.isnan(w).any():
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows give NaN, on purpose
-            return np.nanmedian(w, axis=-1)
-    return np.median(w, axis=-1)
+    """Median over the last axis ignoring NaN (all-NaN windows give NaN).
+
+    np.nanmedian goes through masked arrays and was 80 % of a dataset build; a sort (NaN sorts last) and
+    picking the middle of each window's valid count is the same median, vectorised.
+    """
+    nan = np.isnan(w)
+    if not nan.any():
+        return np.median(w, axis=-1)
+    ordered = np.sort(w, axis=-1)
+    n = w.shape[-1] - nan.sum(axis=-1)
+    lo = np.maximum((n - 1) // 2, 0)[..., None]
+    hi = np.maximum(n // 2, 0)[..., None]
+    return 0.5 * (np.take_along_axis(ordered, lo, -1) + np.take_along_axis(ordered, hi, -1))[..., 0]
 
 
 def hampel(
