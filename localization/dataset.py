@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import tempfile
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -199,9 +201,15 @@ def load_dataset(run_dirs: list[str | Path], settings: DatasetSettings = Dataset
     ds = build_dataset(read_runs(dirs), settings)
     if path is not None:
         path.parent.mkdir(exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
         arrays = {f.name: getattr(ds, f.name) for f in fields(ds) if isinstance(getattr(ds, f.name), np.ndarray)}
         meta = {"sensor_ids": ds.sensor_ids, "subcarriers": ds.subcarriers, "run_dirs": ds.run_dirs, "info": ds.info}
-        np.savez(tmp, meta=json.dumps(meta), **arrays)
-        tmp.replace(path)
+        # A temp name of its own: two processes building the same dataset must not write into one file.
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem + ".", suffix=".tmp.npz")
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                np.savez(handle, meta=json.dumps(meta), **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
     return ds

@@ -2,14 +2,16 @@
 
 Experiments (each one table and one figure in `report.md`):
 1. models: CDF of errors for SiS with each backbone against single-task, LocLite, SSLUL and kNN;
-2. ablation: none / DAC / Hampel / both (SiS-MobileNet);
+2. ablation: none / DAC / Hampel / both;
 3. training share: 25, 50, 75, 100 % of the training samples;
 4. sensors: {3}, {1}, {1,3}, {1,2,3}, as one SiS model evaluated with sensors missing and as
    models trained per configuration;
 5. held-out points: positions never seen in training (the paper does not test this).
 Models are selected (early stopping) on a validation split cut from the training data only; the
-test set is touched once, for the numbers. By default the training set is subsampled to the
-paper's N = 10,000 samples and the test set to 10,000 (`--full` uses everything).
+test set is touched once, for the numbers. Experiments 2-5 train `side_model` (SiS-ResNet by default: on a
+CPU it trains 2.5x faster than SiS-MobileNet, whose depthwise convolutions are slow there, at the same accuracy).
+By default the training set is subsampled to the paper's N = 10,000 samples and the test set to 10,000, and
+experiments 2-5 train on at most 5,000 (`--full` uses everything).
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ class EvalSettings:
     train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=16, patience=5, progress=False))
     side_seeds: int = 1  # seeds for experiments 2-5 (the headline experiment 1 uses `seeds`)
     side_max_train: int | None = 5_000  # experiments 2-5 train on at most this many samples
+    side_model: str = "sis-resnet"  # the SiS of experiments 2-5
     baseline_kwargs: dict = field(default_factory=dict)  # e.g. {"loclite": {"epochs": 20}}
     jobs: int = 1  # worker processes for the trainings (`localize evaluate` uses one per core)
 
@@ -171,7 +174,8 @@ def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Ev
                      runner: _Runner) -> dict:
     t_start = time.perf_counter()
     results: dict = {"experiments": {}, "seeds": list(range(s.seeds)), "side_seeds": list(range(s.side_seeds)),
-                     "train_config": asdict(s.train_config), "jobs": s.jobs}
+                     "train_config": asdict(s.train_config), "jobs": s.jobs,
+                     "side_model": s.side_model}
     base = prepare(train_runs, test_runs, Preprocess(), s)
     if len(base.train) == 0 or len(base.test) == 0:
         raise ValueError(f"no samples to train or test on ({base.note})")
@@ -201,18 +205,18 @@ def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Ev
             for seed in range(s.seeds):
                 jobs["models", name, seed] = runner.submit(name, base, seed, s)
     needs_ref = exp("ablation") or exp("train_share") or exp("sensors")
-    for seed in side if needs_ref else ():  # the side experiments' reference SiS-MobileNet, trained once per seed
-        jobs["ref", seed] = runner.submit("sis-mobilenet", side_base, seed, s, keep_model=exp("sensors"))
+    for seed in side if needs_ref else ():  # the side experiments' reference SiS, trained once per seed
+        jobs["ref", seed] = runner.submit(s.side_model, side_base, seed, s, keep_model=exp("sensors"))
     if exp("ablation"):
         for variant in ("none", "dac", "hampel"):
             data = side_data(prepare(train_runs, test_runs, Preprocess.ablation(variant), s))
             for seed in side:
-                jobs["ablation", variant, seed] = runner.submit("sis-mobilenet", data, seed, s)
+                jobs["ablation", variant, seed] = runner.submit(s.side_model, data, seed, s)
     if exp("train_share"):
         for share in SHARES[:-1]:
             for seed in side:
                 idx = subsample(np.arange(len(side_base.train)), share, seed)
-                jobs["train_share", share, seed] = runner.submit("sis-mobilenet", side_base, seed, s,
+                jobs["train_share", share, seed] = runner.submit(s.side_model, side_base, seed, s,
                                                                  train=side_base.train.subset(idx))
     configs = [c for c in SENSOR_CONFIGS if set(c) <= set(base.train.sensor_ids)] if exp("sensors") else []
     test_masks = {}
@@ -223,11 +227,11 @@ def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Ev
             continue  # trained for every sensor: that is the reference run
         data_cfg = Data(side_base.train.with_sensors(cfg), base.val.with_sensors(cfg), base.test, base.note)
         for seed in side:
-            jobs["sensors", cfg, seed] = runner.submit("sis-mobilenet", data_cfg, seed, s, test_mask=test_masks[cfg])
+            jobs["sensors", cfg, seed] = runner.submit(s.side_model, data_cfg, seed, s, test_mask=test_masks[cfg])
     if exp("held_out_points"):
         pool = list(train_runs) + list(test_runs or [])
         held = side_data(prepare(pool, None, Preprocess(), s, split="points"))
-        for name in ("sis-mobilenet", "knn"):
+        for name in (s.side_model, "knn"):
             for seed in side:
                 jobs["held_out_points", name, seed] = runner.submit(name, held, seed, s)
 
@@ -274,7 +278,7 @@ def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Ev
 
     if exp("held_out_points"):
         table = {}
-        for name in ("sis-mobilenet", "knn"):
+        for name in (s.side_model, "knn"):
             runs = collect(("held_out_points", name), side)
             table[name] = summarise(runs)
             curves.setdefault("held_out_points", {})[name] = np.concatenate([r["_errors"] for r in runs])

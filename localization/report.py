@@ -87,7 +87,8 @@ def render(metrics: dict, curves: dict, out: Path) -> None:
              "Subsampling: the paper trained on N = 10,000 samples; by default each model here trains on at most "
              "10,000 (experiments 2-5 on the smaller cap above) and is scored on at most 10,000 test samples, drawn at "
              "random with a fixed seed. `localize evaluate --full` uses every sample.",
-             f"Seeds: {metrics['seeds']} for experiment 1, {metrics['side_seeds']} for experiments 2-5. "
+             f"Seeds: {metrics['seeds']} for experiment 1, {metrics['side_seeds']} for experiments 2-5 "
+             f"(model {metrics.get('side_model', 'sis-mobilenet')}). "
              f"Wall time: {metrics['wall_s']:.0f} s. Models are early-stopped on a validation split cut from the "
              "training data; the test set is used only for these numbers. Errors are 3-D Euclidean, metres; "
              "`mse_m2` is the paper's \"LMSE\", `rmse_m` its \"MAE\".", ""]
@@ -99,7 +100,8 @@ def render(metrics: dict, curves: dict, out: Path) -> None:
             lines += ["Sensor importance (SiS-MobileNet weights w_s): "
                       + ", ".join(f"sensor {s}: {v:.3f}" for s, v in zip(d["sensor_ids"], w, strict=False)), ""]
     if "ablation" in ex:
-        _bar_figure(ex["ablation"], "Ablation (SiS-MobileNet)", out / "ablation.png", "preprocessing")
+        side = metrics.get("side_model", "sis-mobilenet")
+        _bar_figure(ex["ablation"], f"Ablation ({side})", out / "ablation.png", "preprocessing")
         lines += ["## 2. Ablation: DAC and Hampel", "",
                   "`dac`: dynamic AGC compensation (absolute form). `hampel`: the paper's \"Hampel filtering and "
                   "outlier handling\": Hampel over time per subcarrier and whole-frame outliers (bursts, clipped, "
@@ -107,7 +109,8 @@ def render(metrics: dict, curves: dict, out: Path) -> None:
                   table(ex["ablation"], "preprocessing"), "",
                   "![ablation](ablation.png)", ""]
     if "train_share" in ex:
-        _bar_figure(ex["train_share"], "Training share (SiS-MobileNet)", out / "train_share.png", "share of training")
+        side = metrics.get("side_model", "sis-mobilenet")
+        _bar_figure(ex["train_share"], f"Training share ({side})", out / "train_share.png", "share of training")
         lines += ["## 3. Training share", "", table(ex["train_share"], "share"), "", "![share](train_share.png)", ""]
     if "sensors" in ex:
         one, per = ex["sensors"]["one_model"], ex["sensors"]["per_config"]

@@ -59,12 +59,12 @@ class TrainConfig:
     lambda_s: float = 0.01
     lambda_v: float = 0.1
     tau: float = 1.0
-    per_sensor_weight: float = 1.0
+    per_sensor_weight: float = 0.3  # beta, the per-sensor tasks' share of the loss (1.0 cost 0.03 m, simulated)
     moddrop_prob: float = 0.2  # 0.5 cost accuracy with all sensors present (simulated sessions)
     share_levels: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
     share_task_prob: float = 0.25  # share of batches that are sample-size tasks
     f_h: int = 128
-    hidden: int = 512  # head width: the fused head maps 3 x 128 features to a position; 128 under-fitted
+    hidden: int = 1024  # head width: the fused head maps 3 x 128 features to a position; 128 under-fitted
     fusion: str = "concat"  # SiS fused head: "mean" or "concat" (localization.models.sis.FUSIONS)
     # Session-to-session receive gain drift (re-seated antenna, temperature): each training row's sensors are
     # scaled by an independent random gain of this rms in dB, so a model cannot lean on one session's level.
@@ -253,6 +253,9 @@ def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConf
     X_t, y_t = torch.from_numpy(X), torch.from_numpy(y)
 
     best_rmse, best_state, stale = math.inf, copy.deepcopy(model.state_dict()), 0
+    # One-cycle peaks at 30 % of the run; while the rate is high the validation error wanders, so stopping
+    # there would throw away the annealing phase that fits the model. Stop early only from 60 % on.
+    min_epochs = math.ceil(0.6 * config.epochs) if config.schedule == "onecycle" else 0
     start = time.perf_counter()
     bar = tqdm(range(config.epochs), desc=kind, disable=not config.progress, leave=False)
     for epoch in bar:
@@ -294,7 +297,7 @@ def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConf
             best_rmse, best_state, stale, trained.best_epoch = val_rmse, copy.deepcopy(model.state_dict()), 0, epoch
         else:
             stale += 1
-            if config.patience is not None and stale >= config.patience:
+            if config.patience is not None and stale >= config.patience and epoch + 1 >= min_epochs:
                 break
     bar.close()
     model.load_state_dict(best_state)

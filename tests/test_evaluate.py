@@ -48,7 +48,7 @@ def test_every_experiment_writes_report_and_metrics(sessions, tmp_path):
     assert set(ex["train_share"]) == {"25%", "50%", "75%", "100%"}
     assert set(ex["sensors"]["one_model"]) == {"{3}", "{1}", "{1,3}", "{1,2,3}"}
     assert set(ex["sensors"]["per_config"]) == set(ex["sensors"]["one_model"])
-    assert {"sis-mobilenet", "knn"} <= set(ex["held_out_points"])
+    assert {metrics["side_model"], "knn"} <= set(ex["held_out_points"]) and metrics["side_model"] == "sis-resnet"
     assert ex["train_share"]["25%"]["per_seed"][0]["n_train"] < ex["train_share"]["100%"]["per_seed"][0]["n_train"]
     assert metrics["data"]["test_runs"] and metrics["data"]["dac"] == ["absolute"]
     text = report.read_text()

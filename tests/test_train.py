@@ -174,6 +174,12 @@ def test_early_stopping_and_seeded_reproducibility(data):
     config = dataclasses.replace(TINY, epochs=40, patience=1, lr=0.3, schedule="none")
     a = train_model("sis-inception", X[:64], m[:64], y[:64], Xv, mv, yv, config)
     assert len(a.history) < 40 and a.best_epoch == len(a.history) - 2
+    # One-cycle: no stop while the rate is high (before 60 % of the epochs), however bad validation looks.
+    cycle = dataclasses.replace(TINY, epochs=10, patience=1, lr=0.3, schedule="onecycle")
+    c = train_model("sis-inception", X[:64], m[:64], y[:64], Xv, mv, yv, cycle)
+    vals = [h["val_rmse_m"] for h in c.history]
+    assert any(vals[e] >= min(vals[:e]) for e in range(1, 5))  # patience 1 alone would have stopped early
+    assert len(c.history) >= 6
     short = dataclasses.replace(TINY, epochs=2)
     b1 = train_model("sis-mobilenet", X[:64], m[:64], y[:64], Xv, mv, yv, short)
     b2 = train_model("sis-mobilenet", X[:64], m[:64], y[:64], Xv, mv, yv, short)
