@@ -177,7 +177,7 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--experiments",
                    help="comma-separated subset of: models,ablation,train_share,sensors,held_out_points")
     e.add_argument("--seeds", type=int, default=3, help="seeds for the headline experiment (default 3)")
-    e.add_argument("--side-seeds", type=int, default=1, help="seeds for experiments 2-5 (default 1)")
+    e.add_argument("--side-seeds", type=int, default=2, help="seeds for experiments 2-5 (default 2)")
     e.add_argument("--max-train", type=int, default=10_000, help="subsample training to N samples (paper: 10,000)")
     e.add_argument("--max-test", type=int, default=10_000, help="subsample the test set to N samples")
     e.add_argument("--full", action="store_true", help="use every sample (no subsampling)")

@@ -50,7 +50,7 @@ class EvalSettings:
     max_test: int | None = 10_000
     # The fast preset, shortened for the many trainings of a report (early stopping still decides).
     train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=16, patience=5, progress=False))
-    side_seeds: int = 1  # seeds for experiments 2-5 (the headline experiment 1 uses `seeds`)
+    side_seeds: int = 2  # seeds for experiments 2-5 (the headline experiment 1 uses `seeds`)
     side_max_train: int | None = 5_000  # experiments 2-5 train on at most this many samples
     side_model: str = "sis-resnet"  # the SiS of experiments 2-5
     baseline_kwargs: dict = field(default_factory=dict)  # e.g. {"loclite": {"epochs": 20}}
