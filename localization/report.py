@@ -17,7 +17,9 @@ def _row(name: str, summary: dict) -> str:
     cells = []
     for key, _ in COLUMNS:
         m, sd = summary["mean"].get(key), summary["std"].get(key, 0.0)
-        cells.append("" if m is None else f"{m:.3f} ± {sd:.3f}" if len(summary["seeds"]) > 1 else f"{m:.3f}")
+        digits = 0 if key == "train_wall_s" else 3
+        cells.append("" if m is None else f"{m:.{digits}f} ± {sd:.{digits}f}" if len(summary["seeds"]) > 1
+                     else f"{m:.{digits}f}")
     axis = summary.get("mae_axis_m")
     axis_s = "" if axis is None else " / ".join(f"{v:.2f}" for v in axis)
     return f"| {name} | " + " | ".join(cells) + f" | {axis_s} | {summary['n']} |"

@@ -179,7 +179,7 @@ def test_early_stopping_and_seeded_reproducibility(data):
     c = train_model("sis-inception", X[:64], m[:64], y[:64], Xv, mv, yv, cycle)
     vals = [h["val_rmse_m"] for h in c.history]
     assert any(vals[e] >= min(vals[:e]) for e in range(1, 5))  # patience 1 alone would have stopped early
-    assert len(c.history) >= 6
+    assert len(c.history) >= 7  # patience counts from epoch 6 on: the earliest stop is after epoch 7
     short = dataclasses.replace(TINY, epochs=2)
     b1 = train_model("sis-mobilenet", X[:64], m[:64], y[:64], Xv, mv, yv, short)
     b2 = train_model("sis-mobilenet", X[:64], m[:64], y[:64], Xv, mv, yv, short)
