@@ -61,8 +61,11 @@ def _wait_for(path: Path, cond, timeout: float) -> dict:
 
 
 def _start_cli(out: Path) -> tuple[subprocess.Popen, Path]:
+    # A shell that starts jobs in the background (nohup, `cmd &` without job control) hands its children
+    # SIGINT ignored, and Python then never raises KeyboardInterrupt: give the CLI the default, as a terminal does.
     proc = subprocess.Popen([sys.executable, "-m", "collector.cli", "--grid", str(QUICK), "--out", str(out),
-                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not list(out.glob("*/meta.json")):
         time.sleep(0.05)
@@ -74,14 +77,13 @@ def _start_cli(out: Path) -> tuple[subprocess.Popen, Path]:
 @pytest.mark.parametrize("how", ["sigkill", "sigint"])
 def test_stop_mid_mission_then_resume(tmp_path, how):
     proc, run_dir = _start_cli(tmp_path)
-    # Signal as soon as two points are done: on a quiet machine the quick grid's remaining points fly in about a
-    # second, and a later signal (a 0.3 s pause here before) could arrive after the mission had finished.
-    _wait_for(run_dir / "meta.json", lambda m: len(m["progress"]["done"]) >= 2, 120)
+    _wait_for(run_dir / "meta.json", lambda m: len(m["progress"]["done"]) >= 3, 120)
+    time.sleep(0.3)  # into the next flight or capture
     proc.send_signal(signal.SIGKILL if how == "sigkill" else signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     meta = json.loads((run_dir / "meta.json").read_text())
     done_before = set(meta["progress"]["done"])
-    assert 2 <= len(done_before) < N_TARGETS, f"the mission ended before the signal ({len(done_before)} points)"
+    assert 3 <= len(done_before) < N_TARGETS, f"the mission ended before the signal ({len(done_before)} points)"
     if how == "sigint":
         assert proc.returncode == 130 and "--resume" in err
         assert meta["status"] == "interrupted"
