@@ -62,10 +62,12 @@ def _wait_for(path: Path, cond, timeout: float) -> dict:
 
 def _start_cli(out: Path) -> tuple[subprocess.Popen, Path]:
     # A shell that starts jobs in the background (nohup, `cmd &` without job control) hands its children
-    # SIGINT ignored, and Python then never raises KeyboardInterrupt: give the CLI the default, as a terminal does.
-    proc = subprocess.Popen([sys.executable, "-m", "collector.cli", "--grid", str(QUICK), "--out", str(out),
-                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # SIGINT ignored, and Python then never raises KeyboardInterrupt: give the CLI Ctrl-C, as a terminal does
+    # (in the child itself: a preexec_fn can deadlock a threaded parent).
+    start = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+             "sys.argv[0] = 'collect'; runpy.run_module('collector.cli', run_name='__main__')")
+    proc = subprocess.Popen([sys.executable, "-c", start, "--grid", str(QUICK), "--out", str(out),
+                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not list(out.glob("*/meta.json")):
         time.sleep(0.05)
