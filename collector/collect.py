@@ -1,9 +1,8 @@
 """`collect`: one call that sets up the rig (simulated or real), flies the grid and saves the run.
 
-`collect(CollectOptions(...))` is what the command line and the tests call. The rig is built
-from small adapters: a clock, a drone (sim / tello), a sensor client (simulated UDP sensors by
-default, or the real ones named in a hardware file) and the vision estimator. Everything is torn
-down in `finally`, whatever happened.
+`collect(CollectOptions(...))` is what the command line and the tests call. The rig
+(`collector.rig.Rig`: clock, drone, sensors, estimator, simulated or real) is torn down in
+`finally`, whatever happened.
 """
 
 from __future__ import annotations
@@ -12,18 +11,17 @@ import logging
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from collector.clock import SimClock, WallClock
-from collector.drone import make_drone
-from collector.drone.base import TELLO
 from collector.flightlog import FlightLog
-from collector.grid import Grid, load_grid
-from collector.hardware import Hardware, load_hardware
+from collector.grid import load_grid
+from collector.hardware import load_hardware
 from collector.mission import Mission, MissionSettings, MissionStats
 from collector.recording import RunWriter
-from collector.sensors.client import SensorClient
-from collector.sim.faults import FaultPlan
-from collector.vision import EstimatorConfig, MarkerDetector, PoseEstimator
+from collector.rig import Rig, RigOptions
+
+if TYPE_CHECKING:
+    from collector.sim.faults import FaultPlan
 
 log = logging.getLogger("ciuav.collect")
 
@@ -48,6 +46,11 @@ class CollectOptions:
     world: dict = field(default_factory=dict)  # WorldSettings overrides for the simulator
     faults: FaultPlan | None = None  # simulator fault injection (tests, soak)
 
+    def rig_options(self) -> RigOptions:
+        return RigOptions(drone=self.drone, tello_host=self.tello_host, tello_port=self.tello_port, seed=self.seed,
+                          session=self.session, realtime=self.realtime, emulator_speed=self.emulator_speed,
+                          world=self.world, faults=self.faults)
+
 
 @dataclass
 class CollectResult:
@@ -62,91 +65,6 @@ class CollectInterrupted(KeyboardInterrupt):
     def __init__(self, run_dir: Path | None):
         super().__init__(f"interrupted; resume with: collect --resume {run_dir}")
         self.run_dir = run_dir
-
-
-class Rig:
-    """Clock, drone, sensors and estimator for one flight segment."""
-
-    def __init__(self, grid: Grid, opts: CollectOptions, hw: Hardware):
-        self._closers = []
-        simulated_drone = opts.drone == "sim"
-        host = opts.tello_host or hw.tello_host or "192.168.10.1"
-        # `--drone tello --tello-host 127.0.0.1` without real sensors: stock djitellopy flies the Tello
-        # emulator (a simulated drone on the wire), with the port remap of REFERENCE.md section 4.
-        self.emulated = opts.drone == "tello" and host == "127.0.0.1" and not hw.sensors
-        self.sim_drone = None
-        if simulated_drone or self.emulated:
-            speed = 1.0 if opts.realtime else None
-            if self.emulated:  # djitellopy times out in wall seconds: the world must keep wall time
-                speed = opts.emulator_speed
-            self.clock = SimClock(speed=speed)
-            from collector.drone.sim import SimFaults
-            from collector.sim.camera import FloorCamera
-            from collector.sim.faults import FaultyCamera
-
-            plan = opts.faults
-            camera = FloorCamera(grid.aruco, TELLO.intrinsics(), opts.seed)
-            self.sim_drone = make_drone("sim", clock=self.clock, grid=grid, seed=opts.seed,
-                                        camera=FaultyCamera(camera, plan, self.clock) if plan else camera,
-                                        faults=(plan.drone if plan and plan.drone else None) or SimFaults())
-            if plan is not None:
-                self.sim_drone = plan.wrap_drone(self.sim_drone, self.clock)
-            self.truth = self.sim_drone.true_pose
-            self.swap_battery = self.sim_drone.swap_battery
-        else:
-            self.clock = WallClock()
-            self.truth = None
-            self.swap_battery = _ask_for_battery
-        if simulated_drone:
-            self.drone = self.sim_drone
-        elif self.emulated:
-            from collector.sim.tello_emulator import TelloEmulator
-
-            self.emulator = TelloEmulator(self.sim_drone, self.clock).start()
-            self._closers.append(self.emulator.stop)
-            self.drone = make_drone("tello", host=host, clock=self.clock, command_port=self.emulator.address[1])
-        else:
-            self.drone = make_drone("tello", host=host, clock=self.clock, command_port=opts.tello_port)
-        self._closers.append(self.drone.disconnect)
-        self.sim_sensors = None
-        if hw.sensors:
-            udp = {s.id: (s.host, s.port) for s in hw.sensors if s.kind == "udp"}
-            if len(udp) != len(hw.sensors):
-                raise NotImplementedError(f"{hw.source}: collect talks to sensors over UDP; sensors on serial "
-                                          "ports can be recorded with `localize import esp-csi` for now")
-            addresses = udp
-            self.sensors_meta = [{"id": s.id, "position": list(p.position), "simulated": False,
-                                  "address": f"{s.host}:{s.port}"}
-                                 for s in hw.sensors for p in grid.room.sensors if p.id == s.id]
-        else:
-            if self.sim_drone is None:
-                raise ValueError("simulated sensors need a simulated drone (they compute CSI from its true pose): "
-                                 "fly --drone sim, or the emulator (--drone tello --tello-host 127.0.0.1), "
-                                 "or give real sensors with --hardware FILE")
-            from collector.sim.sensors import SimSensors
-            from collector.sim.world import WorldSettings
-            world = WorldSettings(seed=opts.seed, session=opts.session, **opts.world)
-            self.sim_sensors = SimSensors(grid, self.sim_drone.true_pose, self.clock, world, faults=opts.faults)
-            self._closers.append(self.sim_sensors.close)
-            addresses = self.sim_sensors.addresses
-            self.sensors_meta = [{"id": s.id, "position": list(s.position), "simulated": True,
-                                  "address": "{}:{}".format(*addresses[s.id])} for s in grid.room.sensors]
-        self.sensors = SensorClient(addresses, self.clock)
-        self._closers.append(self.sensors.close)
-        profile = self.drone.profile
-        detector = MarkerDetector(grid.aruco, profile.intrinsics(), camera_offset=profile.camera_offset)
-        self.estimator = PoseEstimator(detector, EstimatorConfig())
-
-    def close(self) -> None:
-        for close in reversed(self._closers):
-            try:
-                close()
-            except Exception:
-                log.exception("while closing the rig")
-
-
-def _ask_for_battery() -> None:
-    input("Land complete. Swap the Tello's battery, put it on the pad, then press Enter... ")
 
 
 def _progress_bar(total: int, done: int, enabled: bool):
@@ -178,7 +96,7 @@ def collect(opts: CollectOptions) -> CollectResult:
         writer = None
     hw = load_hardware(opts.hardware)
     hw.check_against(grid)
-    rig = Rig(grid, opts, hw)
+    rig = Rig(grid, hw, opts.rig_options())
     flightlog = bar = None
     try:
         if writer is None:

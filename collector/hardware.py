@@ -8,7 +8,7 @@ address or serial port, and optionally the Tello's address. Sensor ids must matc
 from __future__ import annotations
 
 import ipaddress
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +39,6 @@ class Hardware:
     sensors: tuple[SensorLink, ...] = ()
     tello_host: str | None = None
     source: str = "<none>"
-    extra: dict = field(default_factory=dict)
 
     @property
     def simulated_sensors(self) -> bool:

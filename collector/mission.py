@@ -2,8 +2,9 @@
 
 States and the transitions between them are explicit (`State`), and every transition is logged
 with its reason (terminal, Rerun text log, `meta.json` events). The mission sees hardware only
-through small interfaces (drone, sensor client, clock), so the simulator and the real Tello run
-exactly this code. Safety: every rc command passes the `SafetyGuard` (geofence, speed, altitude,
+through the ports of `collector.ports` (drone, sensors, recorder, flight log, clock), so the simulator
+and the real hardware run exactly this code. It owns its loop: during a capture it polls the sensors
+between its own hold steps. Safety: every rc command passes the `SafetyGuard` (geofence, speed, altitude,
 valid estimate); any unhandled error lands the drone (emergency only if landing fails); Ctrl-C
 lands and saves.
 """
@@ -14,14 +15,17 @@ import enum
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from collector.clock import Clock
 from collector.control import PositionController, RcCommand, within_tolerance
 from collector.grid import Grid, Target
 from collector.labels import PoseTrack, label_frames
 from collector.planner import plan_tour, route_leg
+from collector.ports import Drone, Estimator, FlightLogger, Recorder, Sensors
 from collector.safety import SafetyGuard
 
 log = logging.getLogger("ciuav.mission")
@@ -97,8 +101,11 @@ class MissionStats:
 class Mission:
     """Runs one flight segment over the targets not yet done in `writer`."""
 
-    def __init__(self, grid: Grid, drone, sensors, writer, clock, estimator, *, flightlog=None,
-                 settings: MissionSettings | None = None, truth=None, swap_battery=None, progress=None,
+    def __init__(self, grid: Grid, drone: Drone, sensors: Sensors, writer: Recorder, clock: Clock,
+                 estimator: Estimator, *, flightlog: FlightLogger | None = None,
+                 settings: MissionSettings | None = None,
+                 truth: Callable[[float], tuple[float, float, float, float]] | None = None,
+                 swap_battery: Callable[[], None] | None = None, progress: Callable[[int, int], None] | None = None,
                  seed: int = 0):
         self.grid, self.drone, self.sensors, self.writer, self.clock = grid, drone, sensors, writer, clock
         self.estimator, self.flightlog = estimator, flightlog
@@ -127,7 +134,8 @@ class Mission:
         self._last_vision_t = -math.inf
         self._battery_at_takeoff = (0.0, 100)
         self._planned = False
-        self._legs: dict[int, tuple[float, float]] = {}
+        self._legs: dict[int, tuple[float, float]] = {}  # point_id -> (planned seconds, metres) of its leg
+        self._ways: dict[int, list[tuple[float, float, float]]] = {}  # point_id -> the tour's waypoints there
         self._label_err_xy: list[np.ndarray] = []
         self._label_err_z: list[np.ndarray] = []
 
@@ -277,10 +285,11 @@ class Mission:
                 raise MissionAborted(f"battery {st.battery} % below {self.s.min_takeoff_battery} % and no way to swap")
             self._transition(State.BATTERY_SWAP, f"battery {st.battery} % too low to take off")
             return
-        health = self.sensors.status()
-        silent = [sid for sid, st in health.items() if st is None]
+        health = self.sensors.check()
+        silent = [sid for sid, problem in health.items() if problem is not None]
         if silent:
-            log.warning("sensors not answering status before take-off: %s", silent)
+            log.warning("sensors not healthy before take-off: %s",
+                        "; ".join(f"{sid}: {health[sid]}" for sid in silent))
         self._transition(State.TAKEOFF, f"battery {st.battery} %, sensors {sorted(health)} "
                                         f"({'all answering' if not silent else f'silent: {silent}'})")
 
@@ -309,6 +318,7 @@ class Mission:
         # flown, and hold it against the bound of the first plan of this segment (the whole problem).
         self._legs = {t.point_id: (leg_s, float(np.linalg.norm(np.diff(np.asarray(leg), axis=0), axis=1).sum()))
                       for t, leg_s, leg in zip(tour.order, tour.leg_s, tour.legs, strict=True)}
+        self._ways = {t.point_id: [tuple(p) for p in leg[1:]] for t, leg in zip(tour.order, tour.legs, strict=True)}
         if not self._planned:
             self.stats.tour_lower_bound_s = tour.lower_bound_s
         self._planned = True
@@ -324,8 +334,9 @@ class Mission:
                                                 f"{nxt.point_id} plus the way back and the reserve")
             return
         self.target = nxt
-        here = (self.pose.x, self.pose.y, self.pose.z)
-        self.waypoints = list(self._route(here, nxt.xyz))
+        # The tour routed every leg already (from the previous point, where the drone now holds).
+        way = self._ways.pop(nxt.point_id, None)
+        self.waypoints = list(way) if way else self._route((self.pose.x, self.pose.y, self.pose.z), nxt.xyz)
         if self.flightlog:
             self.flightlog.log_targets(self.clock.now(), self.targets, self.writer.done_points(), nxt.point_id)
         self._transition(State.GOTO, f"point {nxt.point_id} at {nxt.xyz}, {len(self.remaining)} to go")
@@ -392,24 +403,19 @@ class Mission:
     def _capture(self) -> None:
         """Capture all sensors while holding; retry short sensors, re-capture if too many frames were off."""
         target, cap, expected = self.target, self.grid.capture, self.grid.capture.frames
-        sensor_ids = sorted(self.sensors.sensors)
+        sensor_ids = list(self.sensors.ids)
         attempt = retries = 0
         best: dict[int, list] = {}
         track = PoseTrack()
         timeout = self.s.capture_timeout_factor * expected / cap.rate_hz + 2.0
 
-        def hold(_dt: float) -> None:
-            self.step(self._setpoint(target.xyz), dt=self.s.capture_dt,
-                      vision=self.clock.now() - self._last_vision_t >= self.s.capture_vision_period_s)
-            now, p = self.clock.now(), self.pose
-            truth = self.truth(now)[:3] if self.truth else None
-            track.add(now, (p.x, p.y, p.z), p.yaw_deg, p.valid, self._in_tolerance(), truth)
-
         while True:
             self._capture_id += 1
             t0 = self.clock.now()
-            result = self.sensors.capture(f"{target.point_id}-{self._capture_id}", expected, cap.rate_hz,
-                                          timeout_s=timeout, step=hold)
+            self.sensors.start_capture(f"{target.point_id}-{self._capture_id}", expected, cap.rate_hz)
+            while not self.sensors.poll() and self.clock.now() - t0 < timeout:
+                self._hold(target, track)
+            result = self.sensors.stop_capture()
             self.stats.capture_time_s += self.clock.now() - t0
             for sid, frames in result.frames.items():
                 if len(frames) > len(best.get(sid, [])):
@@ -452,6 +458,14 @@ class Mission:
             self.progress(len(self.targets) - len(self.remaining), len(self.targets))
         note = f", sensors {missing} recorded missing" if missing else f", sensors {short} short" if short else ""
         self._transition(State.NEXT, f"point {target.point_id} saved ({len(frames)} frames{note})")
+
+    def _hold(self, target: Target, track: PoseTrack) -> None:
+        """One control step holding at `target` during a capture, its pose added to the capture's track."""
+        self.step(self._setpoint(target.xyz), dt=self.s.capture_dt,
+                  vision=self.clock.now() - self._last_vision_t >= self.s.capture_vision_period_s)
+        now, p = self.clock.now(), self.pose
+        truth = self.truth(now)[:3] if self.truth else None
+        track.add(now, (p.x, p.y, p.z), p.yaw_deg, p.valid, self._in_tolerance(), truth)
 
     def _record_label_error(self, labels: dict) -> None:
         ok = labels["pose_valid"] & np.isfinite(labels["true_x"])

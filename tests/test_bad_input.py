@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _sensors import capture
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -153,7 +154,7 @@ def test_datagrams_from_unknown_addresses_are_dropped_and_counted():
 
     try:
         stray.sendto(b"DONE c1 0", client.address)
-        result = client.capture("c1", 25, 50.0, timeout_s=5.0, step=step)
+        result = capture(client, clock, "c1", 25, 50.0, timeout_s=5.0, step=step)
     finally:
         stray.close()
         client.close()

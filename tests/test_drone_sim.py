@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from collector.clock import SimClock
-from collector.drone import DroneError, make_drone
-from collector.drone.base import AUTO_LAND_S, TOF_OUT_OF_RANGE, Drone
-from collector.drone.sim import SimFaults, SimTello, SimTelloSettings
+from collector.drone.base import AUTO_LAND_S, TOF_OUT_OF_RANGE, DroneError
 from collector.grid import load_grid
+from collector.ports import Drone
+from collector.rig import make_drone
+from collector.sim.drone import SimFaults, SimTello, SimTelloSettings
 
 GRID = load_grid(Path(__file__).resolve().parents[1] / "grids" / "quick.yaml")
 CALM = dict(wind_accel_std=0.0, latency_jitter_s=0.0)

@@ -14,9 +14,10 @@ import pytest
 pytest.importorskip("djitellopy")
 
 from collector.clock import SimClock  # noqa: E402
-from collector.drone import DroneError, make_drone  # noqa: E402
-from collector.drone.base import Drone  # noqa: E402
+from collector.drone.base import DroneError  # noqa: E402
 from collector.drone.tello import TelloDrone, to_grey_320x240  # noqa: E402
+from collector.ports import Drone  # noqa: E402
+from collector.rig import make_drone  # noqa: E402
 
 HOST = "127.0.0.1"  # djitellopy matches replies by exact IP: not "localhost"
 

@@ -19,12 +19,12 @@ from _missions import check_run, fly, states
 
 from collector.collect import CollectOptions, collect
 from collector.csi.parse import parse_line
-from collector.drone.sim import SimFaults, SimTello
 from collector.grid import load_grid
 from collector.mission import MissionAborted
 from collector.recording import RecordingWriteError, read_run
 from collector.sensors.client import SensorClient
 from collector.sensors.server import SensorServer
+from collector.sim.drone import SimFaults, SimTello
 from collector.sim.faults import FaultPlan, SensorFaults
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -200,16 +200,16 @@ def test_thirty_percent_packet_loss(tmp_path, fence):
 def _count_client_stats(monkeypatch) -> dict:
     """Sum the SensorClient's per-capture statistics over a mission."""
     totals = {"bad": 0, "duplicates": 0, "reordered": 0, "lost": 0, "start_resends": 0}
-    real = SensorClient.capture
+    real = SensorClient.stop_capture
 
-    def capture(self, *a, **kw):
-        result = real(self, *a, **kw)
+    def stop_capture(self):
+        result = real(self)
         for st in result.stats.values():
             for k in totals:
                 totals[k] += getattr(st, k)
         return result
 
-    monkeypatch.setattr(SensorClient, "capture", capture)
+    monkeypatch.setattr(SensorClient, "stop_capture", stop_capture)
     return totals
 
 

@@ -15,9 +15,9 @@ import pytest
 from _missions import check_run, fly, states
 
 from collector.collect import CollectInterrupted, CollectOptions, collect
-from collector.drone.sim import SimFaults, SimTello
 from collector.grid import load_grid
 from collector.recording import read_run
+from collector.sim.drone import SimFaults, SimTello
 from collector.sim.faults import FaultPlan
 
 ROOT = Path(__file__).resolve().parents[1]

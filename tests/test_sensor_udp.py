@@ -7,6 +7,7 @@ import threading
 
 import numpy as np
 import pytest
+from _sensors import capture
 
 from collector.clock import SimClock
 from collector.csi.frame import CsiFrame
@@ -44,9 +45,9 @@ def test_three_sensors_500_frames_with_loss(clock: SimClock) -> None:
     servers = {sid: SensorServer(sid, synthetic(sid), clock, loss=loss, seed=sid) for sid, loss in losses.items()}
     client = SensorClient({sid: s.address for sid, s in servers.items()}, clock)
     try:
-        result = client.capture("p001", 500, 50.0, timeout_s=15.0)
-        assert result.complete and not result.timed_out and not result.unacked
-        assert 9.9 <= result.elapsed < 11.0  # 500 frames at 50 Hz, in simulated seconds
+        result = capture(client, clock, "p001", 500, 50.0, timeout_s=15.0)
+        assert result.complete and not result.timed_out and not result.not_started
+        assert 9.9 <= result.duration_s < 11.0  # 500 frames at 50 Hz, in simulated seconds
         for sid, server in servers.items():
             st, frames = result.stats[sid], result.frames[sid]
             assert st.sent == 500 and st.frames == len(frames) == 500 - server.dropped
@@ -60,7 +61,7 @@ def test_three_sensors_500_frames_with_loss(clock: SimClock) -> None:
             times = np.array([f.host_time for f in frames])
             assert np.all(np.diff(times) >= 0) and times[-1] - times[0] > 9.0
         assert {s: st.state for s, st in client.status().items()} == {1: "idle", 2: "idle", 3: "idle"}
-        again = client.capture("p002", 20, 50.0, timeout_s=5.0)  # sequence numbers keep counting
+        again = capture(client, clock, "p002", 20, 50.0, timeout_s=5.0)  # sequence numbers keep counting
         assert again.complete and again.frames[1][0].seq == 500
     finally:
         client.close()
@@ -74,7 +75,7 @@ def test_unknown_sender_dropped_and_counted(clock: SimClock) -> None:
     intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         intruder.sendto(b"DONE x 1", client.address)
-        result = client.capture("c1", 10, 50.0, timeout_s=5.0)
+        result = capture(client, clock, "c1", 10, 50.0, timeout_s=5.0)
         assert result.complete and result.stats[1].frames == 10
         assert client.unknown_dropped == 1
     finally:
@@ -120,7 +121,7 @@ def test_unacknowledged_start_is_resent(clock: SimClock) -> None:
     proxy = DropFirstStart(server.address)
     client = SensorClient({1: proxy.sock.getsockname()}, clock, ack_timeout=0.1)
     try:
-        result = client.capture("r1", 25, 50.0, timeout_s=5.0)
+        result = capture(client, clock, "r1", 25, 50.0, timeout_s=5.0)
         assert proxy.swallowed == 1 and result.stats[1].start_resends == 1
         assert result.complete and result.stats[1].frames == 25
     finally:
@@ -135,8 +136,8 @@ def test_silent_sensor_times_out_cleanly(clock: SimClock) -> None:
     silent.bind(("127.0.0.1", 0))  # a sensor that never answers
     client = SensorClient({1: server.address, 2: silent.getsockname()}, clock, ack_timeout=0.05, retries=2)
     try:
-        result = client.capture("s1", 50, 50.0, timeout_s=3.0)
-        assert not result.complete and result.timed_out == [2] and result.unacked == [2]
+        result = capture(client, clock, "s1", 50, 50.0, timeout_s=3.0)
+        assert not result.complete and result.timed_out == [2] and result.not_started == [2]
         assert result.stats[1].frames == 50 and result.stats[2].frames == 0 and result.stats[2].start_resends == 2
         assert client.status(timeout=0.1)[2] is None
     finally:

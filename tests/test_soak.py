@@ -16,10 +16,10 @@ import pytest
 import yaml
 
 from collector.collect import CollectOptions, collect
-from collector.drone.sim import SimTello
 from collector.grid import load_grid
 from collector.mission import MissionAborted
 from collector.recording import RecordingError, read_run
+from collector.sim.drone import SimTello
 from collector.sim.faults import FaultPlan
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,6 @@
-"""The drone interface every adapter implements (simulated Tello, real Tello), LeRobot style.
+"""The drone interface's data types (state, camera frame, profile) that every adapter shares.
+
+The `Drone` port itself is in `collector.ports`; adapters are built by `collector.rig.make_drone`.
 
 Frames and angles are those of `collector.vision` (its module docstring), so the simulator, the
 camera renderer and the pose estimator agree:
@@ -17,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -96,44 +98,6 @@ class DroneProfile:
 
 
 TELLO = DroneProfile()
-
-
-@runtime_checkable
-class Drone(Protocol):
-    """What the mission needs from a drone. Every call may raise `DroneError`."""
-
-    profile: DroneProfile
-
-    def connect(self) -> None: ...
-
-    def disconnect(self) -> None: ...
-
-    def takeoff(self) -> None:
-        """Blocks until the drone hovers at about `profile.takeoff_height`."""
-        ...
-
-    def land(self) -> None:
-        """Blocks until the drone is on the floor."""
-        ...
-
-    def emergency(self) -> None:
-        """Motors off at once, wherever the drone is."""
-        ...
-
-    def send_rc(self, lr: int, fb: int, ud: int, yaw: int) -> None: ...
-
-    def state(self) -> DroneState: ...
-
-    def frame(self) -> CameraFrame | None:
-        """The latest downward camera image, or None when there is none (yet)."""
-        ...
-
-    def keepalive(self) -> None:
-        """Call often (e.g. each control loop): sends something if nothing was sent lately."""
-        ...
-
-    @property
-    def is_flying(self) -> bool: ...
 
 
 def clamp_rc(value: float, name: str) -> int:

@@ -35,7 +35,7 @@ DOWNWARD_CAMERA = 1
 
 
 class TelloDrone:
-    """A Tello EDU over djitellopy, implementing `collector.drone.base.Drone`."""
+    """A Tello EDU over djitellopy, implementing the `collector.ports.Drone` port."""
 
     def __init__(self, host: str = "192.168.10.1", clock: Clock | None = None, command_port: int | None = None,
                  video: bool = True, profile: DroneProfile = TELLO, retry_count: int = 3):

@@ -1,10 +1,14 @@
-"""The host side of the sensor protocol: one UDP socket for all sensors.
+"""The host side of the sensor protocol (docs/sensor-protocol.md): one UDP socket for all sensors.
 
-Datagrams are accepted only from the configured sensor addresses (others are dropped and counted); the
-sender's address gives the frame its sensor_id. A receiver thread parses each CSI datagram with the
-one-line parser and stamps `host_time = clock.now()`. With a lockstep SimClock, simulated time moves only
-while someone calls `clock.sleep`, so `capture` sleeps in small steps through an injectable `step`
-callback (the mission passes one that also holds the drone).
+`SensorClient` implements the `Sensors` port (collector.ports) for real UDP sensors and for the
+simulated ones (which are real UDP servers on 127.0.0.1). Datagrams are accepted only from the
+configured sensor addresses (others are dropped and counted); the sender's address gives the frame
+its sensor_id. A receiver thread parses each CSI datagram with the one-line parser and stamps
+`host_time = clock.now()`. The caller owns the loop: with a lockstep SimClock, simulated time moves
+only while the caller sleeps (or holds the drone) between `poll`s.
+
+A streaming consumer (`localize live`) passes `on_frame`: every parsed frame goes to it as it
+arrives, instead of into the capture's bookkeeping.
 """
 
 from __future__ import annotations
@@ -12,35 +16,17 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from collector.clock import Clock
 from collector.csi.frame import CsiFrame
 from collector.csi.parse import parse_line
+from collector.ports import CaptureResult, SensorStats
 from collector.sensors import protocol as p
 
-
-@dataclass
-class SensorStats:
-    frames: int = 0  # unique frames received
-    lost: int = 0  # sequence numbers never received (known once DONE says how many were sent)
-    duplicates: int = 0
-    reordered: int = 0  # arrived after a later sequence number
-    bad: int = 0  # datagrams from this sensor that did not parse
-    sent: int | None = None  # from DONE
-    start_resends: int = 0
-
-
-@dataclass
-class CaptureResult:
-    capture_id: str
-    frames: dict[int, list[CsiFrame]]
-    stats: dict[int, SensorStats]
-    complete: bool  # every sensor sent DONE
-    timed_out: list[int]  # sensors without DONE
-    unacked: list[int]  # sensors that never acknowledged START
-    elapsed: float  # clock seconds
+FrameSink = Callable[[CsiFrame], None]
 
 
 @dataclass
@@ -51,18 +37,33 @@ class _Capture:
     seen: dict[int, set[int]] = field(default_factory=dict)
     last_seq: dict[int, int] = field(default_factory=dict)
     done: dict[int, int] = field(default_factory=dict)
+    acked: set[int] = field(default_factory=set)
+    t_start: float = 0.0
+    t_last: float = 0.0  # clock time the last frame is due
+    graced: bool = False
 
 
 class SensorClient:
+    """UDP sensors behind the `Sensors` port. `info` adds per-sensor fields to `describe` (position, ...);
+    `on_close` runs after the socket is closed (the simulated servers behind it)."""
+
     def __init__(self, sensors: dict[int, tuple[str, int]], clock: Clock, bind: tuple[str, int] = ("127.0.0.1", 0),
-                 ack_timeout: float = 0.2, retries: int = 5):
+                 ack_timeout: float = 0.2, retries: int = 5, grace_wall_s: float = 0.5, *, kind: str = "udp",
+                 simulated: bool = False, info: dict[int, dict] | None = None, on_frame: FrameSink | None = None,
+                 on_close: Callable[[], None] | None = None):
         if not sensors:
             raise ValueError("SensorClient needs at least one sensor address")
         self.clock = clock
         self.ack_timeout = ack_timeout  # wall seconds: network round trips happen in real time
         self.retries = retries
-        self.sensors = {sid: (socket.gethostbyname(host), int(port)) for sid, (host, port) in sensors.items()}
-        self._by_addr = {addr: sid for sid, addr in self.sensors.items()}
+        self.grace_wall_s = grace_wall_s
+        self.kind, self.simulated, self._info = kind, simulated, info or {}
+        self._on_frame_sink, self._on_close = on_frame, on_close
+        self._addresses = {sid: (socket.gethostbyname(host), int(port)) for sid, (host, port) in sensors.items()}
+        self.ids = tuple(sorted(self._addresses))
+        self._by_addr = {addr: sid for sid, addr in self._addresses.items()}
+        self.bad = self.duplicates = 0  # streaming: frames that did not parse / came twice
+        self._recent_seq: dict[int, deque[int]] = {}
         self.unknown_dropped = 0
         self.stray_frames = 0  # CSI frames while no capture is active
         self.errors: list[tuple[int, str]] = []
@@ -119,6 +120,9 @@ class SensorClient:
 
     def _on_frame(self, sid: int, data: bytes) -> None:
         frame = parse_line(data, sensor_id=sid, host_time=self.clock.now())
+        if self._on_frame_sink is not None:
+            self._stream(sid, frame)
+            return
         with self._lock:
             cap = self._capture
             if cap is None:
@@ -146,9 +150,22 @@ class SensorClient:
 
     # -- commands ------------------------------------------------------------------------------------
 
+    def _stream(self, sid: int, frame: CsiFrame | None) -> None:
+        if frame is None:
+            self.bad += 1
+            return
+        seen = self._recent_seq.setdefault(sid, deque(maxlen=256))
+        if frame.seq in seen:
+            self.duplicates += 1
+            return
+        seen.append(frame.seq)
+        self._on_frame_sink(frame)
+
+    # -- commands ------------------------------------------------------------------------------------
+
     def _send(self, sid: int, msg: p.Message) -> None:
         try:
-            self._sock.sendto(p.encode(msg), self.sensors[sid])
+            self._sock.sendto(p.encode(msg), self._addresses[sid])
         except OSError:
             pass  # unreachable sensor: shows up as a missing ACK
 
@@ -174,48 +191,53 @@ class SensorClient:
                 break
         return set(sids) - pending, resends
 
-    def start(self, capture_id: str, n: int, rate: float) -> set[int]:
+    # -- the Sensors port ------------------------------------------------------------------------------
+
+    def describe(self) -> list[dict]:
+        return [{"id": sid, **self._info.get(sid, {}), "kind": self.kind, "simulated": self.simulated,
+                 "address": "{}:{}".format(*self._addresses[sid])} for sid in self.ids]
+
+    def check(self) -> dict[int, str | None]:
+        return {sid: None if st is not None else "no answer to STATUS" for sid, st in self.status().items()}
+
+    def start_capture(self, capture_id: str, n: int, rate_hz: float) -> set[int]:
         """START on every sensor; returns the sensors that acknowledged. Frames are collected from now on."""
-        msg = p.Start(p.check_capture_id(capture_id), n, rate)
+        msg = p.Start(p.check_capture_id(capture_id), n, rate_hz)
         p.encode(msg)  # validate before touching any state
-        sids = sorted(self.sensors)
+        sids = list(self.ids)
+        t_start = self.clock.now()
         with self._lock:
-            self._capture = _Capture(capture_id, {s: [] for s in sids}, {s: SensorStats() for s in sids})
+            self._capture = _Capture(capture_id, {s: [] for s in sids}, {s: SensorStats() for s in sids},
+                                     t_start=t_start)
         acked, resends = self._await_acks(msg, sids)
         with self._lock:
+            cap = self._capture
             for sid, k in resends.items():
-                self._capture.stats[sid].start_resends = k
+                cap.stats[sid].start_resends = k
+            cap.acked = acked
+            cap.t_last = self.clock.now() + (n - 1) / rate_hz
         return acked
 
-    def stop(self, capture_id: str) -> set[int]:
-        return self._await_acks(p.Stop(p.check_capture_id(capture_id)), sorted(self.sensors))[0]
+    def poll(self) -> bool:
+        """True once every acknowledged sensor sent DONE. When the last frame is due, the DONEs are on the
+        wire: the first such poll gives them up to `grace_wall_s` wall seconds (once per capture)."""
+        cap = self._active()
+        if self._all_done(cap.acked):
+            return True
+        if not cap.graced and self.clock.now() >= cap.t_last:
+            cap.graced = True
+            self._wait_done(cap.acked, self.grace_wall_s)
+            return self._all_done(cap.acked)
+        return False
 
-    def capture(self, capture_id: str, n: int, rate: float, timeout_s: float,
-                sleep: Callable[[float], None] | None = None, step: Callable[[float], None] | None = None,
-                grace_wall_s: float = 0.5) -> CaptureResult:
-        """START, then collect until every sensor sent DONE or `timeout_s` of clock time passed.
-
-        `step(dt)` (default `sleep`, default `clock.sleep`) is called with dt = 1 / rate between checks.
-        After the clock timeout, waits up to `grace_wall_s` wall seconds for DONEs already on the wire.
-        """
-        step = step or sleep or self.clock.sleep
-        t_start = self.clock.now()
-        acked = self.start(capture_id, n, rate)
-        dt = 1.0 / rate
-        t_last = self.clock.now() + (n - 1) * dt  # when the last frame is due
-        graced = False
-        while not self._all_done(acked) and self.clock.now() - t_start < timeout_s:
-            if not graced and self.clock.now() >= t_last:
-                graced = True  # all frames due: the DONEs are on the wire, give them wall time once
-                self._wait_done(acked, grace_wall_s)
-                continue
-            step(dt)
-        if not graced:
-            self._wait_done(acked, grace_wall_s)
+    def stop_capture(self) -> CaptureResult:
+        cap = self._active()
+        if not cap.graced:
+            self._wait_done(cap.acked, self.grace_wall_s)
         with self._lock:
-            cap, self._capture = self._capture, None
-        if len(cap.done) < len(acked):
-            self.stop(capture_id)  # a sensor still running: tell it to stop (best effort)
+            self._capture = None
+        if len(cap.done) < len(cap.acked):
+            self._await_acks(p.Stop(cap.capture_id), list(self.ids))  # a sensor still running: stop it (best effort)
         for sid, st in cap.stats.items():
             st.sent = cap.done.get(sid)
             if st.sent is not None:
@@ -224,9 +246,15 @@ class SensorClient:
                 st.lost = max(cap.seen[sid]) - min(cap.seen[sid]) + 1 - st.frames
         for frames in cap.frames.values():
             frames.sort(key=lambda f: f.seq)
-        timed_out = sorted(s for s in self.sensors if s not in cap.done)
-        return CaptureResult(capture_id, cap.frames, cap.stats, not timed_out, timed_out,
-                             sorted(set(self.sensors) - acked), self.clock.now() - t_start)
+        timed_out = [s for s in self.ids if s not in cap.done]
+        return CaptureResult(cap.capture_id, cap.frames, cap.stats, not timed_out, timed_out,
+                             [s for s in self.ids if s not in cap.acked], self.clock.now() - cap.t_start)
+
+    def _active(self) -> _Capture:
+        cap = self._capture
+        if cap is None:
+            raise RuntimeError("SensorClient: no capture running (call start_capture first)")
+        return cap
 
     def _wait_done(self, sids: set[int], wall_s: float) -> None:
         deadline = time.monotonic() + wall_s
@@ -244,18 +272,20 @@ class SensorClient:
         """Ask every sensor for its state; None for those that did not answer in time (wall seconds)."""
         with self._lock:
             self._status.clear()
-        for sid in self.sensors:
+        for sid in self.ids:
             self._send(sid, p.StatusRequest())
         deadline = time.monotonic() + (self.ack_timeout if timeout is None else timeout)
         with self._event:
-            while len(self._status) < len(self.sensors) and time.monotonic() < deadline:
+            while len(self._status) < len(self.ids) and time.monotonic() < deadline:
                 self._event.wait(max(0.0, deadline - time.monotonic()))
-            return {sid: self._status.get(sid) for sid in self.sensors}
+            return {sid: self._status.get(sid) for sid in self.ids}
 
     def close(self) -> None:
         self._closed.set()
         self._thread.join(timeout=2.0)
         self._sock.close()
+        if self._on_close is not None:
+            self._on_close()
 
     def __enter__(self) -> SensorClient:
         return self

@@ -1,4 +1,5 @@
-"""Recordings straight from the simulated world, without flying: for tests, benchmarks and quick demos.
+"""Recordings (and training samples) straight from the simulated world, without flying: for tests,
+benchmarks and quick demos.
 
 Each point-height gets `frames` packets per sensor computed at the target plus a hover offset (the
 drone never settles exactly on the point: a few mm per visit) and a slow few-mm wander during the
@@ -9,10 +10,12 @@ only much faster to make. A flown run (`collect`) is the real thing.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from collector.csi.frame import N_LLTF
 from collector.grid import Grid
 from collector.recording import RunWriter
 from collector.sim.world import CsiWorld, WorldSettings
@@ -53,3 +56,37 @@ def simulate_run(grid: Grid, out: Path, session: int = 0, seed: int = 0, frames:
         t += n * period + 5.0  # fly to the next point
     writer.set_status("complete")
     return writer.run_dir
+
+
+Clean = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, object]]
+
+
+def world_samples(grid: Grid, positions: np.ndarray, clean: Clean, frames_per_point: int = 50,
+                  rate_hz: float = 50.0, seed: int = 0, session: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quick training data straight from the simulated world (tests, bench): X (N, S, 52), mask, y.
+
+    Per point and sensor, `frames_per_point` packets at `rate_hz` go through `clean(amplitude, agc, fft)
+    -> (amplitude, keep, _)` (training's clean-up: pass `localization.signal.preprocess_stream`; the
+    simulator does not import the learning side); all sensors share the packet times, so alignment is by
+    index. Lost packets and dropped outlier frames are masked out, as localization.dataset does.
+    """
+    world = CsiWorld(grid, WorldSettings(seed=seed, session=session))
+    rng = np.random.default_rng([seed, session])
+    ids = sorted(s.id for s in grid.room.sensors)
+    P, n = len(positions), frames_per_point
+    X = np.zeros((P * n, len(ids), N_LLTF), np.float32)
+    mask = np.zeros((P * n, len(ids)), bool)
+    power: dict[int, float | None] = dict.fromkeys(ids)
+    for i, pos in enumerate(np.asarray(positions, float)):
+        times = (i * (n + 25) + np.arange(n)) / rate_hz  # a gap between points, as the drone flies on
+        for j, sid in enumerate(ids):
+            fr = world.frames(sid, np.repeat(pos[None], n, axis=0), times, rng, power[sid])
+            power[sid] = float(fr["last_power_dbm"])
+            got = np.flatnonzero(~fr["lost"])  # the host never sees lost packets
+            amp, keep, _ = clean(np.abs(fr["csi"][got]), fr["agc_gain"][got], fr["fft_gain"][got])
+            X[i * n + got, j] = amp
+            mask[i * n + got, j] = keep
+    y = np.repeat(np.asarray(positions, np.float32), n, axis=0)
+    rows = mask.any(axis=1)
+    X[~mask] = 0.0
+    return X[rows], mask[rows], y[rows]

@@ -4,7 +4,7 @@ Faults are windows of simulated time, so a test says *when* something goes wrong
 mission code has to cope: markers hidden from the camera, the camera seeing a wrong place (a
 bogus estimate) or repeating an old image (a frozen video stream), sensors falling silent,
 datagrams corrupted, duplicated or reordered. Drone-side switches (ToF dropouts, battery drain,
-command latency, stale state, wind) live in `collector.drone.sim.SimFaults`; `FaultPlan.drone`
+command latency, stale state, wind) live in `collector.sim.drone.SimFaults`; `FaultPlan.drone`
 carries them for the whole run, `drone_windows` flips them for a while. `FaultyDrone` (what
 `wrap_drone` returns) applies the windows, adds ToF spikes to the state the host reads and jumps
 the simulated clock, all at the moments the mission looks at the drone's state.
@@ -39,7 +39,7 @@ class FaultPlan:
     tof_spikes: list[tuple[float, float, int]] = field(default_factory=list)  # (t0, t1, cm added to the ToF)
     drone_windows: list[tuple[float, float, str, Any]] = field(default_factory=list)  # (t0, t1, SimFaults field, value)
     clock_jumps: list[tuple[float, float]] = field(default_factory=list)  # (at t, seconds): SimClock.jump once
-    drone: object | None = None  # collector.drone.sim.SimFaults, for the whole run
+    drone: object | None = None  # collector.sim.drone.SimFaults, for the whole run
     seed: int = 0
     injected: Counter = field(default_factory=Counter)  # what actually happened, for the logs and tests
 

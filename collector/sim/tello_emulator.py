@@ -26,7 +26,7 @@ import numpy as np
 
 from collector.clock import Clock
 from collector.drone.base import DroneError
-from collector.drone.sim import SimTello
+from collector.sim.drone import SimTello
 
 log = logging.getLogger(__name__)
 

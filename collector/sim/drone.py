@@ -104,7 +104,7 @@ class _Body:
 
 
 class SimTello:
-    """A simulated Tello that implements `collector.drone.base.Drone` on a shared clock."""
+    """A simulated Tello that implements the `collector.ports.Drone` port on a shared clock."""
 
     def __init__(self, clock: Clock, grid: Grid, settings: SimTelloSettings | None = None, seed: int = 0,
                  profile: DroneProfile = TELLO, camera: Any = None, faults: SimFaults | None = None):
