@@ -20,7 +20,9 @@ import numpy as np
 import torch
 
 from collector.grid import load_grid
-from localization.live import run_live, world_samples
+from collector.sim.direct import world_samples
+from localization.live import run_live
+from localization.signal import preprocess_stream
 from localization.train import TrainConfig, save_checkpoint, train_model
 
 GRID = Path(__file__).resolve().parent.parent / "grids" / "quick.yaml"
@@ -36,8 +38,8 @@ def along(points: np.ndarray, step: float) -> np.ndarray:
 
 def small_model(grid, path: Path) -> Path:
     torch.set_num_threads(1)
-    X, m, y = world_samples(grid, along(SQUARE, 0.03), 12)
-    Xv, mv, yv = world_samples(grid, along(SQUARE, 0.09) + [0.015, 0.0, 0.0], 6)
+    X, m, y = world_samples(grid, along(SQUARE, 0.03), preprocess_stream, 12)
+    Xv, mv, yv = world_samples(grid, along(SQUARE, 0.09) + [0.015, 0.0, 0.0], preprocess_stream, 6)
     config = TrainConfig(epochs=12, lr=1e-2, batch_size=32, f_h=32, hidden=32, moddrop_prob=0.2,
                          share_levels=(1.0,), progress=False, patience=None)
     return save_checkpoint(train_model("sis-resnet", X, m, y, Xv, mv, yv, config), path)

@@ -43,6 +43,22 @@ def find_runs(root: Path = RECORDINGS) -> list[Path]:
     return runs
 
 
+def capture_rate(runs: list[Path]) -> float:
+    """The capture rate (Hz) the runs were recorded at (their grid's `capture.rate_hz`); one rate for all."""
+    rates: dict[float, list[str]] = {}
+    for run in runs:
+        path = Path(run) / META_NAME
+        try:
+            rate = float(json.loads(path.read_text())["grid"]["capture"]["rate_hz"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise SystemExit(f"localize: {path}: grid.capture.rate_hz unreadable ({type(e).__name__}: {e})") from None
+        rates.setdefault(rate, []).append(str(run))
+    if len(rates) != 1:
+        raise SystemExit("localize: the runs were captured at different rates: "
+                         + "; ".join(f"{r:g} Hz: {', '.join(v)}" for r, v in sorted(rates.items())))
+    return next(iter(rates))
+
+
 def _runs_or_default(runs: list[Path] | None, what: str) -> list[Path]:
     if runs:
         return runs
@@ -96,7 +112,7 @@ def cmd_train(a: argparse.Namespace) -> int:
     trained = train_model(kind, ds.X[tr], ds.mask[tr], ds.y[tr], ds.X[va], ds.mask[va], ds.y[va], cfg)
     trained.meta = {"sensor_ids": list(ds.sensor_ids), "subcarriers": list(ds.subcarriers),
                     "preprocess": asdict(settings.preprocess), "train_runs": [str(r) for r in runs],
-                    "rate_hz": float(ds.info.get("rate_hz", 50.0)), "n_val": int(len(va))}
+                    "rate_hz": capture_rate(runs), "n_val": int(len(va))}
     path = save_checkpoint(trained, a.out)
     weights = trained.sensor_weights()
     print(f"model {kind} trained on {len(tr)} samples ({trained.wall_time_s:.0f} s, best epoch {trained.best_epoch}), "
@@ -158,9 +174,9 @@ def cmd_import(a: argparse.Namespace) -> int:
 
 def cmd_simulate(a: argparse.Namespace) -> int:
     from collector.grid import load_grid
-    from collector.sim.direct import simulate_run
+    from collector.rig import simulate_session
 
-    run = simulate_run(load_grid(a.grid), a.out, session=a.session, seed=a.seed, frames=a.frames, name=a.name)
+    run = simulate_session(load_grid(a.grid), a.out, session=a.session, seed=a.seed, frames=a.frames, name=a.name)
     print(run)
     return 0
 

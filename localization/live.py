@@ -11,19 +11,18 @@ A sensor silent for `lost_after_s` is dropped from the samples (event "sensor_lo
 ("sensor_back"); if it was the anchor, the next live sensor anchors. Every anchor frame yields one output line
 (with null x/y/z if no sensor had a usable frame), so nothing is left behind.
 
-`run_live` wires it to simulated sensors (SimSensors over UDP, the drone a SimTello flown along a path by the
-position controller, or moved kinematically) or to real UDP sensors from a hardware file, prints the lines,
-and logs positions next to the true pose to Rerun.
+`run_live` asks the rig (collector.rig) for the sensors: simulated ones over UDP (the drone a simulated Tello
+flown round a path by the position controller, or moved kinematically) or the real ones of a hardware file. It
+streams their frames through the Sensors port, prints the lines, and logs positions next to the true pose to
+Rerun (localization.live_log).
 """
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import queue
 import sys
-import threading
 import time
 import uuid
 from collections import deque
@@ -33,20 +32,11 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from collector.clock import Clock, SimClock, WallClock
+from collector.clock import Clock, SimClock
 from collector.csi.frame import N_LLTF, CsiFrame
-from collector.csi.parse import parse_line
 from collector.grid import Grid, load_grid
-from collector.sensors.client import SensorClient
-from localization.signal import (
-    BASELINE_PACKETS,
-    MAD_SCALE,
-    Preprocess,
-    compensate,
-    fill_missing,
-    frame_outlier_flags,
-    gain_baseline,
-)
+from collector.ports import Sensors
+from localization.signal import CausalCleaner, Preprocess
 from localization.train import Trained, load_checkpoint
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "grids" / "5x5.yaml"
@@ -68,62 +58,19 @@ class Estimate:
     received: float = 0.0  # caller's receive stamp of the anchor frame (wall clock), for latency
 
 
-_OUTLIER = {k: v.default for k, v in inspect.signature(frame_outlier_flags).parameters.items()
-            if v.default is not inspect.Parameter.empty}  # the batch defaults, so live and training agree
-
-
 class _Stream:
-    """One sensor's causal clean-up state and its recent cleaned frames (host_time, row or None).
+    """One sensor's causal clean-up (localization.signal.CausalCleaner), its recent cleaned frames
+    (host_time, row or None) for alignment, and whether it is live."""
 
-    Same maths as preprocess_stream(causal=True), computed for the newest frame only (the batch functions
-    evaluate every window of the buffer, and NaN-padded windows take numpy's slow nanmedian path).
-    """
-
-    def __init__(self, sensor_id: int, pre: Preprocess, t0: float, outlier_window: int = _OUTLIER["window"]):
-        self.sensor_id, self.pre = sensor_id, pre
-        self.log_energy: deque[float] = deque(maxlen=2 * outlier_window + 1)
-        self.kept: deque[np.ndarray] = deque(maxlen=2 * pre.window + 1)
-        self.gains: list[tuple[float, float]] = []
+    def __init__(self, sensor_id: int, pre: Preprocess, t0: float, outlier_window: int):
+        self.sensor_id = sensor_id
+        self.cleaner = CausalCleaner(pre, outlier_window)
         self.recent: deque[tuple[float, np.ndarray | None]] = deque(maxlen=32)
         self.last_seen, self.alive, self.frames = t0, True, 0
 
-    def _is_outlier(self, row: np.ndarray) -> bool:
-        """frame_outlier_flags' "invalid" and causal "burst" tests (no raw int8 here, as in training)."""
-        nan = np.isnan(row)
-        invalid = bool(nan.mean() > _OUTLIER["max_nan_fraction"])
-        self.log_energy.append(math.nan if invalid else math.log(float(np.mean(row[~nan] ** 2)) + 1e-12))
-        if invalid:
-            return True
-        w = np.array(self.log_energy)
-        w = w[np.isfinite(w)]
-        med = np.median(w)
-        mad = np.median(np.abs(w - med))
-        limit = max(_OUTLIER["n_sigmas"] * MAD_SCALE * mad, math.log(_OUTLIER["min_energy_ratio"]))
-        return bool(abs(w[-1] - med) > limit)
-
     def clean(self, frame: CsiFrame) -> np.ndarray | None:
-        amp = np.abs(np.asarray(frame.csi, dtype=np.complex64)).astype(np.float64)[None, :]
-        has_gains = frame.agc_gain is not None and frame.fft_gain is not None
-        agc = np.array([frame.agc_gain], float) if has_gains else None
-        fft = np.array([frame.fft_gain], float) if has_gains else None
-        baseline = None
-        if self.pre.dac == "baseline" and has_gains:  # causal: median of the first 50 frames seen so far
-            if len(self.gains) < BASELINE_PACKETS:
-                self.gains.append((frame.agc_gain, frame.fft_gain))
-            g = np.array(self.gains)
-            baseline = gain_baseline(g[:, 0], g[:, 1])
-        row = compensate(amp, agc, fft, self.pre.dac, baseline, frame.compensated)[0][0]
-        if self.pre.frame_outliers and self._is_outlier(row):
-            return None
-        if np.isnan(row).any():
-            row = fill_missing(np.vstack([*self.kept, row]))[-1]
-        self.kept.append(row)
-        if not self.pre.hampel:
-            return row.copy()
-        w = np.array(self.kept)  # past 2k kept frames and this one: hampel's causal window
-        med = np.median(w, axis=0)
-        mad = np.median(np.abs(w - med), axis=0)
-        return np.where(np.abs(row - med) > self.pre.n_sigmas * MAD_SCALE * mad, med, row)
+        amp = np.abs(np.asarray(frame.csi, dtype=np.complex64)).astype(np.float64)
+        return self.cleaner.clean(amp, frame.agc_gain, frame.fft_gain, frame.compensated)
 
 
 class LiveLocalizer:
@@ -247,156 +194,6 @@ class LiveLocalizer:
         return ready
 
 
-class _StreamingClient(SensorClient):
-    """SensorClient whose frames go to a queue as they arrive (with a wall receive stamp), not to a capture."""
-
-    def __init__(self, sensors: dict[int, tuple[str, int]], clock: Clock):
-        self.frames: queue.Queue[tuple[CsiFrame, float]] = queue.Queue()
-        self._recent_seq: dict[int, deque[int]] = {}
-        self.duplicates = self.bad = 0
-        super().__init__(sensors, clock)
-
-    def _on_frame(self, sid: int, data: bytes) -> None:
-        received = time.perf_counter()
-        frame = parse_line(data, sensor_id=sid, host_time=self.clock.now())
-        if frame is None:
-            self.bad += 1
-            return
-        seen = self._recent_seq.setdefault(sid, deque(maxlen=256))
-        if frame.seq in seen:
-            self.duplicates += 1
-            return
-        seen.append(frame.seq)
-        self.frames.put((frame, received))
-
-
-class PathMover:
-    """Kinematic drone: constant speed along the closed polyline of waypoints, starting at t0."""
-
-    def __init__(self, waypoints: np.ndarray, speed: float = 0.5, t0: float = 0.0):
-        self.points = np.vstack([waypoints, waypoints[:1]]).astype(float)
-        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        self.cum = np.r_[0.0, np.cumsum(seg)]
-        self.speed, self.t0 = speed, t0
-
-    def true_pose(self, t: float) -> tuple[float, float, float, float]:
-        if self.cum[-1] == 0:
-            return (*self.points[0], 0.0)
-        s = (max(t - self.t0, 0.0) * self.speed) % self.cum[-1]
-        p = np.array([np.interp(s, self.cum, self.points[:, k]) for k in range(3)])
-        return float(p[0]), float(p[1]), float(p[2]), 0.0
-
-
-class _Pilot(threading.Thread):
-    """Flies a SimTello round the waypoints with the position controller on its true pose (20 Hz)."""
-
-    def __init__(self, drone: Any, waypoints: np.ndarray, clock: Clock):
-        super().__init__(name="live-pilot", daemon=True)
-        from collector.control import PositionController
-
-        self.drone, self.waypoints, self.clock = drone, waypoints, clock
-        self.controller = PositionController.for_profile(drone.profile)
-        self.stop = threading.Event()
-
-    def run(self) -> None:
-        i = 0
-        while not self.stop.is_set():
-            pose = self.drone.true_pose_now()
-            if math.dist(pose[:3], self.waypoints[i]) < 0.15:
-                i = (i + 1) % len(self.waypoints)
-            rc = self.controller.update((*self.waypoints[i], 0.0), pose, 0.05)
-            self.drone.send_rc(*rc.as_tuple())
-            self.clock.sleep(0.05)
-
-
-def default_path(grid: Grid) -> np.ndarray:
-    """A loop round the middle half of the grid area at the middle height."""
-    t = np.array([p.xyz for p in grid.targets()])
-    lo, hi = t.min(axis=0), t.max(axis=0)
-    c, h = (lo + hi) / 2, (hi - lo) / 4
-    z = float(np.mean(grid.heights))
-    return np.array([[c[0] - h[0], c[1] - h[1], z], [c[0] + h[0], c[1] - h[1], z],
-                     [c[0] + h[0], c[1] + h[1], z], [c[0] - h[0], c[1] + h[1], z]])
-
-
-def world_samples(grid: Grid, positions: np.ndarray, frames_per_point: int = 50, rate_hz: float = 50.0,
-                  seed: int = 0, session: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quick training data straight from the simulated world (tests, bench): X (N, S, 52), mask, y.
-
-    Per point and sensor, `frames_per_point` packets at `rate_hz` go through training's clean-up
-    (preprocess_stream, centred); all sensors share the packet times, so alignment is by index. Lost packets
-    and dropped outlier frames are masked out, as localization.dataset does.
-    """
-    from collector.sim.world import CsiWorld, WorldSettings
-    from localization.signal import preprocess_stream
-
-    world = CsiWorld(grid, WorldSettings(seed=seed, session=session))
-    rng = np.random.default_rng([seed, session])
-    ids = sorted(s.id for s in grid.room.sensors)
-    P, n = len(positions), frames_per_point
-    X = np.zeros((P * n, len(ids), N_LLTF), np.float32)
-    mask = np.zeros((P * n, len(ids)), bool)
-    power: dict[int, float | None] = dict.fromkeys(ids)
-    for i, pos in enumerate(np.asarray(positions, float)):
-        times = (i * (n + 25) + np.arange(n)) / rate_hz  # a gap between points, as the drone flies on
-        for j, sid in enumerate(ids):
-            fr = world.frames(sid, np.repeat(pos[None], n, axis=0), times, rng, power[sid])
-            power[sid] = float(fr["last_power_dbm"])
-            got = np.flatnonzero(~fr["lost"])  # the host never sees lost packets
-            amp, keep, _ = preprocess_stream(np.abs(fr["csi"][got]), fr["agc_gain"][got], fr["fft_gain"][got])
-            X[i * n + got, j] = amp
-            mask[i * n + got, j] = keep
-    y = np.repeat(np.asarray(positions, np.float32), n, axis=0)
-    rows = mask.any(axis=1)
-    X[~mask] = 0.0
-    return X[rows], mask[rows], y[rows]
-
-
-class LiveLog:
-    """Rerun: estimated positions next to the true pose (file and/or a spawned viewer); 20 Hz at most."""
-
-    PERIOD_S = 0.05
-
-    def __init__(self, grid: Grid, path: str | Path | None, viewer: bool):
-        import rerun as rr
-
-        self.rr, self._last, self._trail = rr, -1e9, {"true": [], "estimate": []}
-        self.rec = rr.RecordingStream("ciuav_live", recording_id=str(uuid.uuid4()))
-        sinks = [rr.FileSink(str(path))] if path else []
-        if viewer:
-            rr.spawn(connect=False)
-            sinks.append(rr.GrpcSink())
-        self.rec.set_sinks(*sinks)
-        self.rec.log("room/sensors", rr.Points3D(grid.sensor_positions(), radii=0.08, colors=(60, 140, 255),
-                                                 labels=[f"sensor {s.id}" for s in grid.room.sensors]), static=True)
-
-    def log(self, t: float, estimate: np.ndarray | None, truth: np.ndarray | None) -> None:
-        if t - self._last < self.PERIOD_S:
-            return
-        self._last = t
-        rr = self.rr
-        self.rec.set_time("live_time", duration=t)
-        for name, p, color in (("estimate", estimate, (255, 60, 200)), ("true", truth, (0, 200, 255))):
-            if p is None:
-                continue
-            self.rec.log(f"room/drone/{name}", rr.Points3D([p], radii=0.06, colors=color))
-            trail = self._trail[name]
-            trail.append(np.asarray(p, float))
-            del trail[:-300]
-            if len(trail) > 1:
-                self.rec.log(f"room/trail/{name}", rr.LineStrips3D([np.array(trail)], colors=color, radii=0.01))
-        if estimate is not None and truth is not None:
-            self.rec.log("plots/error_m", rr.Scalars([float(np.linalg.norm(estimate - truth))]))
-
-    def event(self, t: float, text: str) -> None:
-        self.rec.set_time("live_time", duration=t)
-        self.rec.log("log/live", self.rr.TextLog(text, level="WARN"))
-
-    def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
-
-
 @dataclass
 class LiveStats:
     frames_in: dict[int, int] = field(default_factory=dict)
@@ -426,69 +223,51 @@ def run_live(model_path: str | Path, duration_s: float | None = None, rate_hz: f
              faults: Any = None, world: dict | None = None, speed: float = 0.5) -> LiveStats:
     """Localize live until `duration_s` (clock seconds) or Ctrl-C; one JSON object per line on `out`.
 
-    Simulated unless `hardware` names real sensors. drone: "sim" (SimTello flown round `path`, default a loop
-    in the grid) or "kinematic" (moved along `path` at `speed` m/s; no take-off wait). `faults`: a
-    collector.sim.faults.FaultPlan for the simulated sensors; `world`: WorldSettings overrides.
+    Simulated unless `hardware` names real sensors. drone: "sim" (a simulated Tello flown round `path`, default
+    a loop in the grid) or "kinematic" (moved along `path` at `speed` m/s; no take-off wait). `faults`: a
+    FaultPlan (the simulator's fault injection) for the simulated sensors; `world`: WorldSettings overrides.
     """
+    import torch
+
     from collector.hardware import load_hardware
+    from collector.rig import Rig, RigOptions
 
     trained = load_checkpoint(model_path)
     grid = grid if isinstance(grid, Grid) else load_grid(grid or DEFAULT_GRID)
     hw = load_hardware(hardware)
     hw.check_against(grid)
-    closers: list[Any] = []
-    truth = None
-    import torch
-
+    if not hw.sensors:
+        clock = clock or SimClock(speed=1.0)
+        if isinstance(clock, SimClock) and not clock.realtime:
+            raise ValueError("run_live needs a real-time clock (SimClock(speed=...) or WallClock), not lockstep")
+        if drone not in ("sim", "kinematic"):
+            raise ValueError(f"run_live: drone must be 'sim' or 'kinematic', got {drone!r}")
+    frames: queue.Queue[tuple[CsiFrame, float]] = queue.Queue()  # with a wall receive stamp, for latency
+    opts = RigOptions(drone=None if hw.sensors else drone, seed=seed, session=session, world=world or {},
+                      faults=faults, clock=clock, autopilot=True, path=path, path_speed=speed,
+                      on_frame=lambda frame: frames.put((frame, time.perf_counter())))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # batch-1 inference gains nothing from threads; spinning OpenMP workers starve I/O
-    closers.append(lambda: torch.set_num_threads(threads))
+    rig = log = None
     try:
-        if hw.sensors:
-            if any(s.kind != "udp" for s in hw.sensors):
-                raise NotImplementedError(f"{hw.source}: live streaming talks to UDP sensors only")
-            clock = clock or WallClock()
-            addresses = {s.id: (s.host, s.port) for s in hw.sensors}
-        else:
-            clock = clock or SimClock(speed=1.0)
-            if isinstance(clock, SimClock) and not clock.realtime:
-                raise ValueError("run_live needs a real-time clock (SimClock(speed=...) or WallClock), not lockstep")
-            from collector.sim.sensors import SimSensors
-            from collector.sim.world import WorldSettings
+        rig = Rig(grid, hw, opts)
+        if rerun_path or viewer:
+            from localization.live_log import LiveLog
 
-            waypoints = np.asarray(path if path is not None else default_path(grid), float).reshape(-1, 3)
-            if drone == "kinematic":
-                truth = PathMover(waypoints, speed, clock.now()).true_pose
-            elif drone == "sim":
-                from collector.drone.sim import SimTello, SimTelloSettings
-
-                tello = SimTello(clock, grid, SimTelloSettings(pad=tuple(waypoints[0, :2])), seed=seed)
-                tello.connect()
-                tello.takeoff()
-                pilot = _Pilot(tello, waypoints, clock)
-                pilot.start()
-                closers += [tello.disconnect, pilot.join, pilot.stop.set]
-                truth = tello.true_pose
-            else:
-                raise ValueError(f"run_live: drone must be 'sim' or 'kinematic', got {drone!r}")
-            sim = SimSensors(grid, truth, clock, WorldSettings(seed=seed, session=session, **(world or {})), faults)
-            closers.append(sim.close)
-            addresses = sim.addresses
-        client = _StreamingClient(addresses, clock)
-        closers.append(client.close)
-        log = LiveLog(grid, rerun_path, viewer) if (rerun_path or viewer) else None
-        if log:
-            closers.append(log.close)
-        return _stream(trained, grid, client, clock, rate_hz, duration_s, out, truth, log)
+            log = LiveLog(grid, rerun_path, viewer)
+        return _stream(trained, rig.sensors, frames, rig.clock, rate_hz, duration_s, out, rig.truth, log)
     finally:
-        for close in reversed(closers):
-            close()
+        if log:
+            log.close()
+        if rig:
+            rig.close()
+        torch.set_num_threads(threads)
 
 
-def _stream(trained: Trained, grid: Grid, client: _StreamingClient, clock: Clock, rate_hz: float,
-            duration_s: float | None, out: TextIO, truth: Any, log: LiveLog | None) -> LiveStats:
+def _stream(trained: Trained, sensors: Sensors, frames: queue.Queue, clock: Clock, rate_hz: float,
+            duration_s: float | None, out: TextIO, truth: Any, log: Any) -> LiveStats:
     stats = LiveStats()
-    sensor_ids = sorted(s.id for s in grid.room.sensors)
+    sensor_ids = list(sensors.ids)
     capture_id = f"live-{uuid.uuid4().hex[:8]}"
     n = int(math.ceil((duration_s + 5.0) * rate_hz)) if duration_s is not None else 2**31 - 1
     for k in range(1, len(sensor_ids) + 1):  # torch's first calls are slow: pay that before the stream starts
@@ -496,8 +275,8 @@ def _stream(trained: Trained, grid: Grid, client: _StreamingClient, clock: Clock
         trained.predict(np.ones((2, len(sensor_ids), N_LLTF), np.float32), mask)
     t0 = clock.now()
     core = LiveLocalizer(trained, sensor_ids, rate_hz, t_start=t0)
-    acked = client.start(capture_id, n, rate_hz)
-    for sid in sorted(set(client.sensors) - acked):
+    acked = sensors.start_capture(capture_id, n, rate_hz)
+    for sid in sorted(set(sensor_ids) - acked):
         stats.events.append({"event": "no_ack", "sensor": sid})
         out.write(json.dumps(stats.events[-1]) + "\n")
     wall0 = time.perf_counter()
@@ -525,9 +304,9 @@ def _stream(trained: Trained, grid: Grid, client: _StreamingClient, clock: Clock
             wait = 0.02 if deadline is None else min(0.02, max(deadline - clock.now(), 0.0005))
             batch = []
             try:
-                batch.append(client.frames.get(timeout=wait))
+                batch.append(frames.get(timeout=wait))
                 while True:
-                    batch.append(client.frames.get_nowait())
+                    batch.append(frames.get_nowait())
             except queue.Empty:
                 pass
             items: list[Estimate | dict] = []
@@ -539,7 +318,7 @@ def _stream(trained: Trained, grid: Grid, client: _StreamingClient, clock: Clock
     finally:
         emit(core.poll(clock.now(), flush=True))
         stats.duration_s = time.perf_counter() - wall0
-        client.stop(capture_id)
+        sensors.stop_capture()
     stats.anchor_frames = core.anchor_frames
     stats.frames_in = {s: st.frames for s, st in core.streams.items()}
     return stats

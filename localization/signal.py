@@ -14,7 +14,10 @@ up near-zero amplitudes).
 
 from __future__ import annotations
 
+import inspect
+import math
 import warnings
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -304,3 +307,62 @@ def preprocess_stream(
         info["hampel_replaced"] = int(mask.sum())
     info["n_kept"] = int(keep.sum())
     return out, keep, info
+
+
+_OUTLIER = {k: v.default for k, v in inspect.signature(frame_outlier_flags).parameters.items()
+            if v.default is not inspect.Parameter.empty}  # the batch defaults, so live and training agree
+
+
+class CausalCleaner:
+    """`preprocess_stream(causal=True)` frame by frame, for live use: one sensor's clean-up state.
+
+    Same maths, computed for the newest frame only (the batch functions evaluate every window of the
+    stream, and NaN-padded windows take numpy's slow nanmedian path): DAC (baseline: median of the first
+    BASELINE_PACKETS frames seen so far), the "invalid" and causal "burst" frame tests (no raw int8 here,
+    as in training), NaN fill from the kept past, causal Hampel over the past 2k kept frames.
+    """
+
+    def __init__(self, pre: Preprocess, outlier_window: int = _OUTLIER["window"]):
+        self.pre = pre
+        self.log_energy: deque[float] = deque(maxlen=2 * outlier_window + 1)
+        self.kept: deque[np.ndarray] = deque(maxlen=2 * pre.window + 1)
+        self.gains: list[tuple[float, float]] = []
+
+    def _is_outlier(self, row: np.ndarray) -> bool:
+        nan = np.isnan(row)
+        invalid = bool(nan.mean() > _OUTLIER["max_nan_fraction"])
+        self.log_energy.append(math.nan if invalid else math.log(float(np.mean(row[~nan] ** 2)) + 1e-12))
+        if invalid:
+            return True
+        w = np.array(self.log_energy)
+        w = w[np.isfinite(w)]
+        med = np.median(w)
+        mad = np.median(np.abs(w - med))
+        limit = max(_OUTLIER["n_sigmas"] * MAD_SCALE * mad, math.log(_OUTLIER["min_energy_ratio"]))
+        return bool(abs(w[-1] - med) > limit)
+
+    def clean(self, amplitude: np.ndarray, agc_gain: float | None, fft_gain: float | None,
+              compensated_on_sensor: bool = False) -> np.ndarray | None:
+        """The cleaned amplitude row (f,) of the newest frame, or None when it is dropped as an outlier."""
+        amp = np.asarray(amplitude, dtype=np.float64)[None, :]
+        has_gains = agc_gain is not None and fft_gain is not None
+        agc = np.array([agc_gain], float) if has_gains else None
+        fft = np.array([fft_gain], float) if has_gains else None
+        baseline = None
+        if self.pre.dac == "baseline" and has_gains:
+            if len(self.gains) < BASELINE_PACKETS:
+                self.gains.append((agc_gain, fft_gain))
+            g = np.array(self.gains)
+            baseline = gain_baseline(g[:, 0], g[:, 1])
+        row = compensate(amp, agc, fft, self.pre.dac, baseline, compensated_on_sensor)[0][0]
+        if self.pre.frame_outliers and self._is_outlier(row):
+            return None
+        if np.isnan(row).any():
+            row = fill_missing(np.vstack([*self.kept, row]))[-1]
+        self.kept.append(row)
+        if not self.pre.hampel:
+            return row.copy()
+        w = np.array(self.kept)  # past 2k kept frames and this one: hampel's causal window
+        med = np.median(w, axis=0)
+        mad = np.median(np.abs(w - med), axis=0)
+        return np.where(np.abs(row - med) > self.pre.n_sigmas * MAD_SCALE * mad, med, row)

@@ -12,9 +12,10 @@ import torch
 
 from collector.clock import SimClock
 from collector.grid import load_grid
+from collector.sim.direct import world_samples
 from collector.sim.faults import FaultPlan
 from collector.sim.world import CsiWorld, WorldSettings
-from localization.live import LiveLocalizer, _Stream, run_live, world_samples
+from localization.live import LiveLocalizer, _Stream, run_live
 from localization.signal import Preprocess, preprocess_stream
 from localization.train import TrainConfig, save_checkpoint, train_model
 
@@ -36,8 +37,8 @@ def trained_path(tmp_path_factory):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        X, m, y = world_samples(GRID, along(SQUARE, 0.03), 12)
-        Xv, mv, yv = world_samples(GRID, along(SQUARE, 0.09, shift=0.015), 6)
+        X, m, y = world_samples(GRID, along(SQUARE, 0.03), preprocess_stream, 12)
+        Xv, mv, yv = world_samples(GRID, along(SQUARE, 0.09, shift=0.015), preprocess_stream, 6)
         config = TrainConfig(epochs=12, lr=1e-2, batch_size=32, f_h=32, hidden=32, moddrop_prob=0.2,
                              share_levels=(1.0,), progress=False, patience=None)
         trained = train_model("sis-resnet", X, m, y, Xv, mv, yv, config)
@@ -72,7 +73,7 @@ def test_hovering_drone_live_matches_offline_prediction(trained_path, tmp_path):
     """Over UDP, causal and in real time, the positions equal what the model gives offline for that point."""
     trained, path = trained_path
     point = along(SQUARE, 0.03)[10:11]
-    Xs, ms, ys = world_samples(GRID, point, 50, seed=0)
+    Xs, ms, ys = world_samples(GRID, point, preprocess_stream, 50, seed=0)
     offline = np.median(np.linalg.norm(trained.predict(Xs, ms) - ys, axis=1))
     out, rrd = io.StringIO(), tmp_path / "live.rrd"
     stats = run_live(path, duration_s=1.5, grid=GRID, out=out, rerun_path=rrd, path=point, drone="kinematic")

@@ -232,7 +232,7 @@ class SensorClient:
 
     def stop_capture(self) -> CaptureResult:
         cap = self._active()
-        if not cap.graced:
+        if not cap.graced and self.clock.now() >= cap.t_last:  # (stopped early, DONEs cannot come: no wait)
             self._wait_done(cap.acked, self.grace_wall_s)
         with self._lock:
             self._capture = None
