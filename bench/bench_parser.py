@@ -98,7 +98,11 @@ def udp_rate(n: int) -> tuple[float, float]:
     client = SensorClient({sid: s.address for sid, s in servers.items()}, clock)
     try:
         t, c = time.perf_counter(), time.process_time()
-        result = client.capture("bench", n, 50.0, timeout_s=n / 50.0 + 10)
+        t0 = clock.now()
+        client.start_capture("bench", n, 50.0)
+        while not client.poll() and clock.now() - t0 < n / 50.0 + 10:
+            clock.sleep(1 / 50.0)
+        result = client.stop_capture()
         dt, dc = time.perf_counter() - t, time.process_time() - c
         frames = sum(st.frames for st in result.stats.values())
         return frames / dt, frames / dc
