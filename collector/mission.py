@@ -11,6 +11,7 @@ lands and saves.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import logging
 import math
@@ -413,8 +414,13 @@ class Mission:
             self._capture_id += 1
             t0 = self.clock.now()
             self.sensors.start_capture(f"{target.point_id}-{self._capture_id}", expected, cap.rate_hz)
-            while not self.sensors.poll() and self.clock.now() - t0 < timeout:
-                self._hold(target, track)
+            try:
+                while not self.sensors.poll() and self.clock.now() - t0 < timeout:
+                    self._hold(target, track)
+            except BaseException:  # landing comes next: stop the sensors' streams first (best effort)
+                with contextlib.suppress(Exception):
+                    self.sensors.stop_capture()
+                raise
             result = self.sensors.stop_capture()
             self.stats.capture_time_s += self.clock.now() - t0
             for sid, frames in result.frames.items():

@@ -97,7 +97,8 @@ class Sensors(Protocol):
         ...
 
     def poll(self) -> bool:
-        """Take in what arrived (without waiting on the clock); True once every started sensor finished."""
+        """Take in what arrived; True once every started sensor finished. Never waits on the clock; an adapter
+        may wait briefly in wall time once the last frame is due (the UDP client: up to 0.5 s for DONEs)."""
         ...
 
     def stop_capture(self) -> CaptureResult:
