@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
+from collector.atomic import atomic_write
 from collector.csi.frame import LLTF_SUBCARRIERS
 from collector.recording import Frames, read_runs
 from localization.signal import Preprocess, preprocess_stream
@@ -203,13 +202,5 @@ def load_dataset(run_dirs: list[str | Path], settings: DatasetSettings = Dataset
         path.parent.mkdir(exist_ok=True)
         arrays = {f.name: getattr(ds, f.name) for f in fields(ds) if isinstance(getattr(ds, f.name), np.ndarray)}
         meta = {"sensor_ids": ds.sensor_ids, "subcarriers": ds.subcarriers, "run_dirs": ds.run_dirs, "info": ds.info}
-        # A temp name of its own: two processes building the same dataset must not write into one file.
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem + ".", suffix=".tmp.npz")
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                np.savez(handle, meta=json.dumps(meta), **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write(path, lambda handle: np.savez(handle, meta=json.dumps(meta), **arrays))
     return ds

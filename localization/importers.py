@@ -34,16 +34,14 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from collector.csi.frame import N_LLTF, CsiFrame
+from collector.csi.layout import decode_lltf, raw_kind
 from collector.csi.parse import CsiBatch, parse_lines
 from collector.grid import Grid, GridError, Target, parse_grid
 from collector.recording import (
     META_NAME,
-    ORDER_NEG_FIRST,
     RecordingError,
     RunWriter,
     capture_path,
-    decode_lltf,
-    raw_kind,
     read_run,
 )
 
@@ -253,7 +251,7 @@ def _recordable(batch: CsiBatch) -> tuple[list[np.ndarray], int]:
     """Per frame the raw bytes to store: as printed where the recording decodes them to the parser's CSI, else
     the 52 LLTF pairs rebuilt from the parsed CSI (C5/C6 buffers, older esp-radar order). Also the count rebuilt."""
     lengths = np.asarray(batch.raw_len, dtype=np.int64)
-    kind = raw_kind(lengths, batch.secondary_channel, ORDER_NEG_FIRST)
+    kind = raw_kind(lengths, batch.secondary_channel)
     ok = kind >= 0
     rows = np.flatnonzero(ok)
     if len(rows):

@@ -24,7 +24,6 @@ import copy
 import dataclasses
 import math
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from collector.atomic import atomic_write
 from localization.models.backbones import BACKBONES
 from localization.models.sis import SingleTaskModel, SisModel, sis_loss
 
@@ -316,17 +316,7 @@ def save_checkpoint(trained: Trained, path: str | os.PathLike) -> Path:
         "wall_time_s": trained.wall_time_s, "n_train": trained.n_train, "meta": trained.meta,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(payload, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda handle: torch.save(payload, handle))
 
 
 def load_checkpoint(path: str | os.PathLike) -> Trained:

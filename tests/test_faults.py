@@ -249,7 +249,7 @@ def test_clock_jumps(tmp_path, fence):
 
 
 def test_disk_full_on_the_third_capture_then_resume(tmp_path, fence, monkeypatch):
-    import collector.recording as recording
+    import collector.recording.writer as recording
 
     calls = {"n": 0}
     real = recording.pq.write_table
@@ -278,7 +278,7 @@ def test_disk_full_on_the_third_capture_then_resume(tmp_path, fence, monkeypatch
 
 KILLER = textwrap.dedent("""
     import os, signal, sys
-    import collector.recording as rec
+    import collector.recording.writer as rec
     real, n = rec.{target}, [0]
     def patched(*a, **kw):
         n[0] += 1

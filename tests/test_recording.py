@@ -29,6 +29,7 @@ from collector.recording import (
     read_run,
     read_runs,
     safe_run_dir,
+    writer,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,12 +143,14 @@ def test_crash_between_temp_write_and_rename_is_cleaned_up_on_resume(tmp_path, m
     def crash(src, dst):
         raise KeyboardInterrupt  # Ctrl-C after the temporary file is complete, before the rename
 
-    monkeypatch.setattr(recording.os, "replace", crash)
+    monkeypatch.setattr(os, "replace", crash)
     with pytest.raises(KeyboardInterrupt):
         w.write_capture(TARGETS[1], capture(rng), {}, [], 1)
     monkeypatch.undo()
-    leftovers = list((w.run_dir / "captures").glob(".*.tmp"))
-    assert len(leftovers) == 1 and (w.run_dir / "meta.json").read_bytes() == before
+    assert not list(w.run_dir.rglob(".*.tmp")), "an interrupt removes its temporary file"
+    assert (w.run_dir / "meta.json").read_bytes() == before
+    # What a kill -9 at that moment leaves behind: a complete temporary file that was never renamed.
+    (w.run_dir / "captures" / ".point_00001.parquet.4242-0123abcd.tmp").write_bytes(b"PAR1")
     resumed = RunWriter.open(w.run_dir)
     assert not list((w.run_dir / "captures").glob(".*.tmp"))
     assert resumed.done_points() == {TARGETS[0].point_id} and resumed.problems == []
@@ -157,11 +160,11 @@ def test_crash_between_temp_write_and_rename_is_cleaned_up_on_resume(tmp_path, m
 def test_capture_renamed_but_not_yet_listed_is_captured_again(tmp_path, monkeypatch):
     rng = np.random.default_rng(3)
     w = new_writer(tmp_path)
-    real_write = recording._write_json
-    monkeypatch.setattr(recording, "_write_json", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
+    real_write = writer._write_json
+    monkeypatch.setattr(writer, "_write_json", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
     with pytest.raises(KeyboardInterrupt):
         w.write_capture(TARGETS[0], capture(rng), {}, [], 1)
-    monkeypatch.setattr(recording, "_write_json", real_write)
+    monkeypatch.setattr(writer, "_write_json", real_write)
     assert recording.capture_path(w.run_dir, TARGETS[0].point_id).exists()
     resumed = RunWriter.open(w.run_dir)
     assert resumed.done_points() == set() and len(read_run(w.run_dir).frames) == 0
@@ -228,7 +231,7 @@ def test_disk_full_raises_clearly_and_leaves_previous_files_intact(tmp_path, mon
             raise OSError(errno.ENOSPC, "No space left on device")
         real_fsync(fd)
 
-    monkeypatch.setattr(recording.os, "fsync", fsync)
+    monkeypatch.setattr(os, "fsync", fsync)
     with pytest.raises(RecordingWriteError, match="ENOSPC.*No space left on device.*intact") as info:
         w.write_capture(TARGETS[1], capture(rng), {}, [], 1)
     assert info.value.errno == errno.ENOSPC

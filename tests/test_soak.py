@@ -93,7 +93,7 @@ def two_point_grid(tmp_path) -> Path:
 
 
 def test_soak(tmp_path, two_point_grid, monkeypatch, capsys):
-    import collector.recording as recording
+    import collector.recording.writer as recording
 
     grid = load_grid(two_point_grid)
     box, targets = grid.geofence, {t.point_id for t in grid.targets()}

@@ -1,4 +1,5 @@
-"""Where the 52 LLTF subcarriers sit in an ESP CSI buffer (REFERENCE.md section 2).
+"""Where the 52 LLTF subcarriers sit in an ESP CSI buffer (docs/csi-formats.md#the-csi-buffer), and
+the vectorised decode of stored raw rows.
 
 A raw buffer is a list of int8 pairs (imaginary, real), one pair ("entry") per subcarrier. Espressif's
 esp-radar sub-carrier table gives the valid byte ranges [start, end) per secondary channel and buffer
@@ -127,3 +128,51 @@ def pick_lltf(raw: np.ndarray, secondary_channel: int, length: int | None = None
     imag = raw[..., 2 * entries].astype(np.float32)
     real = raw[..., 2 * entries + 1].astype(np.float32)
     return (real + 1j * imag).astype(np.complex64)
+
+
+def _decode_byte_tables() -> np.ndarray:
+    """Byte offset of the imaginary part of each LLTF subcarrier (frequency order), per `raw_kind`."""
+    return 2 * np.stack([filtered_order(False), filtered_order(True),
+                         lltf_entries(SECONDARY_NONE), lltf_entries(SECONDARY_ABOVE)])
+
+
+_DECODE_TABLES = _decode_byte_tables()
+_FIRST_WORD_NONE = first_word_mask(SECONDARY_NONE)  # subcarrier +1 when there is no secondary channel
+
+
+def raw_kind(length: np.ndarray, secondary: np.ndarray, reversed_order: bool = False) -> np.ndarray:
+    """Layout kind per row, -1 where the raw length is not decodable.
+
+    Kinds: 0 only the 52 LLTF pairs (104 bytes) in frequency order, 1 the same in the older reversed
+    order (`filtered_order(True)`), 2 a full ESP32 buffer (>= 128 bytes) with no secondary channel,
+    3 a full buffer with a secondary channel.
+    """
+    filtered = 1 if reversed_order else 0
+    kind = np.where(np.asarray(secondary) == SECONDARY_NONE, 2, 3)
+    full = LLTF_BUFFER_BYTES[ESP32]
+    return np.where(np.asarray(length) == 2 * N_LLTF, filtered, np.where(np.asarray(length) >= full, kind, -1))
+
+
+def decode_lltf(values: np.ndarray, offsets: np.ndarray, secondary: np.ndarray, first_word_invalid: np.ndarray,
+                reversed_order: bool = False) -> np.ndarray:
+    """Raw int8 rows (flat `values`, `offsets` of N+1) -> (N, 52) complex64 in frequency order.
+
+    Pairs are imaginary first. Where the first word is invalid and there is no secondary channel, the
+    subcarrier it covers (+1) becomes NaN. Raises ValueError on a length that is neither 104 nor a full
+    buffer (>= 128 bytes).
+    """
+    offsets = np.asarray(offsets, dtype=np.int64)
+    lengths = np.diff(offsets)
+    secondary = np.asarray(secondary)
+    kind = raw_kind(lengths, secondary, reversed_order)
+    if (kind < 0).any():
+        bad = int(lengths[kind < 0][0])
+        raise ValueError(f"raw CSI of {bad} bytes: expected {2 * N_LLTF} (LLTF only) or a full buffer "
+                         f"(>= {LLTF_BUFFER_BYTES[ESP32]})")
+    imag_at = offsets[:-1, None] + _DECODE_TABLES[kind]
+    v = np.asarray(values).view(np.int8)
+    out = np.empty(imag_at.shape, np.complex64)
+    out.real, out.imag = v[imag_at + 1], v[imag_at]
+    rows = np.asarray(first_word_invalid, bool) & (secondary == SECONDARY_NONE)
+    out[rows[:, None] & _FIRST_WORD_NONE[None, :]] = np.nan
+    return out
