@@ -307,8 +307,7 @@ class Mission:
         self.remaining = list(tour.order)
         # A replan (after a battery swap or a resume) covers only what is left: count each leg when it is
         # flown, and hold it against the bound of the first plan of this segment (the whole problem).
-        self._legs = {t.point_id: (leg_s, float(np.linalg.norm(np.diff(np.asarray(leg), axis=0), axis=1).sum()))
-                      for t, leg_s, leg in zip(tour.order, tour.leg_s, tour.legs, strict=True)}
+        self._legs = {leg.target.point_id: (leg.time_s, leg.length_m) for leg in tour.legs}
         if not self._planned:
             self.stats.tour_lower_bound_s = tour.lower_bound_s
         self._planned = True

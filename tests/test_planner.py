@@ -7,7 +7,8 @@ import pytest
 
 from collector.drone.base import TELLO
 from collector.grid import Box, Target, load_grid
-from collector.planner import SpeedProfile, _improve, plan_tour, route_leg, split_by_battery
+from collector.planner import SpeedProfile, plan_tour, route_leg
+from collector.planner.search import improve
 
 GRIDS = Path(__file__).resolve().parents[1] / "grids"
 FENCE = Box((0.5, 0.5, 0.3), (6.5, 6.5, 2.2))
@@ -26,9 +27,10 @@ def _check_tour_shape(tour, targets, start):
     assert sorted(t.point_id for t in tour.order) == sorted(t.point_id for t in targets)
     prev = start
     for target, leg in zip(tour.order, tour.legs, strict=True):
-        assert np.allclose(leg[0], prev) and np.allclose(leg[-1], target.xyz)
+        assert leg.target == target and leg.waypoints[-1] == target.xyz
+        assert np.allclose(leg.start, prev) and leg.path == (leg.start, *leg.waypoints)
         prev = target.xyz
-    assert tour.cost_s == pytest.approx(sum(tour.leg_s))
+    assert tour.cost_s == pytest.approx(sum(leg.time_s for leg in tour.legs))
     assert tour.cost_s >= tour.lower_bound_s - 1e-6
 
 
@@ -64,7 +66,7 @@ def test_local_search_matches_brute_force_on_small_instances():
         best = min(sum(c[a, b] for a, b in itertools.pairwise((0, *perm)))
                    for perm in itertools.permutations(range(1, 8)))
         start = np.concatenate([[0], rng.permutation(np.arange(1, 8))])
-        path = _improve(start, ce)
+        path = improve(start, ce)
         assert path[0] == 0 and sorted(path) == list(range(8))
         cost = c[path[:-1], path[1:]].sum()
         assert best - 1e-9 <= cost <= 1.05 * best
@@ -97,11 +99,11 @@ def test_leg_through_a_wall_is_routed_over_it_and_costs_more():
     tour = plan_tour(_targets([goal]), start, profile, keep_out=(wall,), bounds=FENCE)
     _check_tour_shape(tour, _targets([goal]), start)
     leg = tour.legs[0]
-    assert len(leg) > 2 and tour.detours == 1
-    assert not any(_segment_enters(a, b, wall) for a, b in itertools.pairwise(leg))
-    assert max(p[2] for p in leg) > 1.6
+    assert len(leg.waypoints) > 1 and leg.detour and tour.detours == 1
+    assert not any(_segment_enters(a, b, wall) for a, b in itertools.pairwise(leg.path))
+    assert max(p[2] for p in leg.path) > 1.6
     straight = float(profile.flight_time(np.array(start), np.array(goal))) + profile.settle_s
-    assert tour.leg_s[0] > straight
+    assert leg.time_s > straight and leg.length_m > 2.0
 
 
 def test_grid_around_a_pillar_never_enters_it():
@@ -112,7 +114,7 @@ def test_grid_around_a_pillar_never_enters_it():
     tour = plan_tour(targets, start, SpeedProfile(), keep_out=(pillar,), bounds=FENCE, seed=3)
     _check_tour_shape(tour, targets, start)
     for leg in tour.legs:
-        assert not any(_segment_enters(a, b, pillar) for a, b in itertools.pairwise(leg))
+        assert not any(_segment_enters(a, b, pillar) for a, b in itertools.pairwise(leg.path))
 
 
 def test_targets_on_both_sides_of_a_wall_cross_it_once():
@@ -123,7 +125,7 @@ def test_targets_on_both_sides_of_a_wall_cross_it_once():
     assert tour.detours == 1  # lazy detour costs make a second crossing visibly expensive
     assert [t.x for t in tour.order] == [2.0] * 4 + [4.0] * 4
     for leg in tour.legs:
-        assert not any(_segment_enters(a, b, wall) for a, b in itertools.pairwise(leg))
+        assert not any(_segment_enters(a, b, wall) for a, b in itertools.pairwise(leg.path))
 
 
 def test_route_leg_for_the_mission_and_drone_profiles():
@@ -149,26 +151,3 @@ def test_bad_inputs_are_named():
         plan_tour(_targets([(2.5, 2.5, 1.0)]), (4.0, 4.0, 1.0), SpeedProfile(), keep_out=(box,))
     with pytest.raises(ValueError, match="start_xyz"):
         plan_tour(_targets([(4.0, 4.0, 1.0)]), (1.0, float("nan"), 1.0), SpeedProfile())
-
-
-def test_battery_split_fits_every_section_and_keeps_the_order():
-    grid = load_grid(GRIDS / "quick.yaml")
-    pts = [(x, y, z) for z in (1.0, 1.4) for y in (2.0, 2.5, 3.0) for x in (2.0, 2.5, 3.0, 3.5)]
-    profile = SpeedProfile()
-    tour = plan_tour(_targets(pts), (2.0, 2.0, 0.0), profile, bounds=grid.geofence)
-    drain, reserve = 0.5, 15.0  # %/s: a tiny battery so the 24 points need several swaps
-    sections = split_by_battery(tour, 60.0, profile, reserve, capture_s_per_point=10.0, drain_pct_per_s=drain)
-    assert len(sections) > 2
-    assert [t for s in sections for t in s.order] == tour.order
-    assert [leg for s in sections for leg in s.legs] == tour.legs
-    assert sections[0].start_pct == 60.0 and all(s.start_pct == 100.0 for s in sections[1:])
-    for s in sections:
-        assert s.drain_pct <= s.start_pct - reserve + 1e-9
-        assert s.drain_pct == pytest.approx(s.duration_s * drain)
-    # Too little charge for even one point: swap first.
-    low = split_by_battery(tour, 16.0, profile, reserve, 10.0, drain)
-    assert low[0].start_pct == 100.0
-    with pytest.raises(ValueError, match="does not fit one full battery"):
-        split_by_battery(tour, 100.0, profile, reserve, capture_s_per_point=1000.0, drain_pct_per_s=drain)
-    with pytest.raises(ValueError, match="reserve_pct"):
-        split_by_battery(tour, 100.0, profile, 120.0, 10.0, drain)
