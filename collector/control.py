@@ -1,9 +1,8 @@
 """Position controller: room-frame setpoints -> Tello rc commands, one simple-pid PID per axis.
 
-Frames (as `collector.drone.base` and `collector.vision`): room x, y, z up (right-handed); yaw in
-degrees, 0 = nose along room +x, positive clockwise seen from above. So the body forward axis in
-the room is f = (cos yaw, -sin yaw) and body right is r = (-sin yaw, -cos yaw); a room-frame
-velocity u becomes rc fb = u.f and lr = u.r (lr + right, fb + forward, ud + up, yaw + clockwise).
+Frames and angles are those of `collector.frames`: a room-frame velocity u becomes rc fb = u.f and
+lr = u.r with f, r the body's forward and right axes in the room (lr + right, fb + forward, ud + up,
+yaw + clockwise), which is `room_vector_to_body`.
 
 The x and y PIDs run in the room frame (so the integral keeps fighting a steady wind from the
 same side while the drone turns), then the horizontal command is limited *as a vector*, which
@@ -22,13 +21,10 @@ from typing import Any
 
 from simple_pid import PID
 
+from collector.frames import room_vector_to_body, wrap_deg
+
 PoseLike = Any  # anything with x, y, z and yaw_deg (or yaw) attributes, or a 4-sequence (x, y, z, yaw_deg)
 Setpoint = tuple[float, float, float, float]  # x, y, z (m), yaw (deg)
-
-
-def wrap_deg(angle: float) -> float:
-    """An angle in degrees mapped to [-180, 180)."""
-    return (angle + 180.0) % 360.0 - 180.0
 
 
 def pose_tuple(pose: PoseLike) -> tuple[float, float, float, float]:
@@ -55,20 +51,6 @@ class RcCommand:
 
     def as_tuple(self) -> tuple[int, int, int, int]:
         return (self.lr, self.fb, self.ud, self.yaw)
-
-
-def room_to_body(ux: float, uy: float, yaw_deg: float) -> tuple[float, float]:
-    """A room-frame horizontal vector as (lr, fb) in the body frame at this yaw."""
-    h = math.radians(yaw_deg)
-    c, s = math.cos(h), math.sin(h)
-    return -ux * s - uy * c, ux * c - uy * s
-
-
-def body_to_room(lr: float, fb: float, yaw_deg: float) -> tuple[float, float]:
-    """Inverse of `room_to_body`: (lr, fb) back to a room-frame (x, y) vector."""
-    h = math.radians(yaw_deg)
-    c, s = math.cos(h), math.sin(h)
-    return fb * c - lr * s, -fb * s - lr * c
 
 
 @dataclass(frozen=True)
@@ -169,7 +151,7 @@ class PositionController:
         norm = math.hypot(ux, uy)
         if norm > self.limits.xy_rc:
             ux, uy = ux * self.limits.xy_rc / norm, uy * self.limits.xy_rc / norm
-        lr, fb = room_to_body(ux, uy, yaw)
+        lr, fb = room_vector_to_body(ux, uy, yaw)
         # Round, then shrink toward zero if rounding pushed the vector past its limit.
         ilr, ifb = int(round(lr)), int(round(fb))
         while math.hypot(ilr, ifb) > self.limits.xy_rc:

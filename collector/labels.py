@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from collector.frames import wrap_deg
+
 
 @dataclass
 class PoseTrack:
@@ -59,7 +61,7 @@ def label_frames(host_times: np.ndarray, track: PoseTrack) -> dict[str, np.ndarr
     for k, axis in enumerate("xyz"):
         out[f"pose_{axis}"] = np.interp(ht, t, xyz[:, k])
         out[f"true_{axis}"] = np.interp(ht, t, truth[:, k])
-    out["pose_yaw"] = (np.degrees(np.interp(ht, t, yaw)) + 180.0) % 360.0 - 180.0
+    out["pose_yaw"] = wrap_deg(np.degrees(np.interp(ht, t, yaw)))
     hi = np.clip(np.searchsorted(t, ht, side="left"), 0, len(t) - 1)
     lo = np.clip(hi - 1, 0, len(t) - 1)
     exact = t[hi] == ht

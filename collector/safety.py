@@ -22,7 +22,8 @@ from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Any
 
-from collector.control import RcCommand, body_to_room, pose_tuple, room_to_body
+from collector.control import RcCommand, pose_tuple
+from collector.frames import body_vector_to_room, room_vector_to_body
 from collector.grid import Box
 
 
@@ -142,7 +143,7 @@ class SafetyGuard:
         pos = (x, y, z)
 
         # Speed limits (room frame for the horizontal part, so the fence below can work per axis).
-        vx, vy = body_to_room(lr * self.h_scale, fb * self.h_scale, yaw)
+        vx, vy = body_vector_to_room(lr * self.h_scale, fb * self.h_scale, yaw)
         vz = ud * self.v_scale
         h = math.hypot(vx, vy)
         h_max = self.max_h_rc * self.h_scale
@@ -183,10 +184,10 @@ class SafetyGuard:
     def _to_ints(self, v: list[float], bounds: list[tuple[float, float]], yaw: float, yaw_rc: float) -> RcCommand:
         """Round to int rc without leaking: pick the nearest floor/ceil combination that still obeys
         the horizontal speed limit and the fence bounds in the room frame (zero always does)."""
-        lr, fb = room_to_body(v[0] / self.h_scale, v[1] / self.h_scale, yaw)
+        lr, fb = room_vector_to_body(v[0] / self.h_scale, v[1] / self.h_scale, yaw)
         best: tuple[float, int, int] | None = None
         for ilr, ifb in itertools.product({math.floor(lr), math.ceil(lr)}, {math.floor(fb), math.ceil(fb)}):
-            wx, wy = body_to_room(ilr * self.h_scale, ifb * self.h_scale, yaw)
+            wx, wy = body_vector_to_room(ilr * self.h_scale, ifb * self.h_scale, yaw)
             ok = (math.hypot(ilr, ifb) <= self.max_h_rc + 1e-9 and bounds[0][0] - 1e-12 <= wx <= bounds[0][1] + 1e-12
                   and bounds[1][0] - 1e-12 <= wy <= bounds[1][1] + 1e-12)
             err = math.hypot(ilr - lr, ifb - fb)

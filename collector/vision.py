@@ -1,19 +1,8 @@
 """Ground truth from the downward camera: ArUco floor markers -> drone x, y, yaw (+ ToF z).
 
-Frames (used by the simulator too, so the renderer and this estimator cannot drift apart):
+Frames and angles (room, body, camera, markers) are those of `collector.frames`.
 
-- Room frame: metres, origin at a floor corner, x and y along the walls, z up (right-handed).
-- Body frame: x forward, y left, z up (FLU), origin at the drone's centre.
-- Angles follow the Tello state: `yaw_deg` 0 = body x along room +x, **positive = clockwise seen
-  from above** (so yaw 90 faces room -y); `pitch_deg` positive = nose up; `roll_deg` positive =
-  right side down. Body-to-room rotation: Rz(-yaw) @ Ry(-pitch) @ Rx(roll).
-- Camera frame (OpenCV): x right in the image, y down, z along the optical axis. The downward
-  camera looks along body -z with image "up" = drone forward, so image right = drone right.
-  Its optical centre sits at `camera_offset` (body frame) from the body origin.
-- Markers: a marker with `yaw_deg` 0 lies with its image's top edge towards room +y and its right
-  edge towards room +x; marker yaw is clockwise seen from above, like the drone's.
-
-OpenCV 5 API (REFERENCE.md section 5): `ArucoDetector`, `Board.matchImagePoints`, `solvePnP`.
+OpenCV 5 API (docs/opencv.md): `ArucoDetector`, `Board.matchImagePoints`, `solvePnP`.
 """
 
 from __future__ import annotations
@@ -25,55 +14,20 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from collector.drone.base import TOF_OUT_OF_RANGE, CameraIntrinsics
+from collector.frames import (
+    CAMERA_TO_BODY,
+    body_to_room_rotation,
+    camera_position,
+    pitch_roll_of_rotation,
+    yaw_of_rotation,
+)
 from collector.grid import ArucoFloor, Marker
 
-# Columns: the camera's x, y, z axes written in the body frame (x_cam = body right, y_cam = body back).
-CAMERA_TO_BODY = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-TOF_OUT_OF_RANGE_CM = 6553  # what the Tello reports when the ToF sees nothing
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole model. Default: Tello EDU downward camera, 320 x 240 grey.
-
-    DJI publishes no calibration for it; fx = fy = 220 px gives a 72 x 57 degree field of view
-    (about what the lens shows) so a 20 cm marker spans 59 px at 0.75 m and 23 px at 1.95 m.
-    Calibrate the real camera and pass its numbers. cx, cy are in OpenCV's convention (pixel
-    centres at integers), so the image centre is ((w - 1) / 2, (h - 1) / 2).
-    """
-
-    fx: float = 220.0
-    fy: float = 220.0
-    cx: float = 159.5
-    cy: float = 119.5
-    width: int = 320
-    height: int = 240
-
-    @property
-    def matrix(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-
-def body_to_room(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
-    """Rotation taking body-frame vectors to the room frame (conventions in the module docstring)."""
-    y, p, r = (math.radians(a) for a in (-yaw_deg, -pitch_deg, roll_deg))
-    rz = np.array([[math.cos(y), -math.sin(y), 0.0], [math.sin(y), math.cos(y), 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[math.cos(p), 0.0, math.sin(p)], [0.0, 1.0, 0.0], [-math.sin(p), 0.0, math.cos(p)]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(r), -math.sin(r)], [0.0, math.sin(r), math.cos(r)]])
-    return rz @ ry @ rx
-
-
-def yaw_of(r_body_to_room: np.ndarray) -> float:
-    """Tello yaw (clockwise from room +x, degrees in (-180, 180]) of a body-to-room rotation."""
-    fwd = r_body_to_room[:, 0]
-    return math.degrees(math.atan2(-fwd[1], fwd[0]))
-
-
-def camera_position(body_xyz: np.ndarray, yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0,
-                    camera_offset: np.ndarray | tuple = (0.0, 0.0, 0.0)) -> np.ndarray:
-    """Room position of the camera's optical centre for a body pose."""
-    r = body_to_room(yaw_deg, pitch_deg, roll_deg)
-    return np.asarray(body_xyz, float) + r @ np.asarray(camera_offset, float)
+# TEMPORARY (remove on merge): the old names collector/sim/camera.py and collector/drone/sim.py import from
+# here, until they import collector.frames (and CameraIntrinsics from collector.drone.base) themselves.
+body_to_room = body_to_room_rotation
+_TEMPORARY_OLD_NAMES = (body_to_room, camera_position, CameraIntrinsics)
 
 
 def marker_axes(marker: Marker) -> tuple[np.ndarray, np.ndarray]:
@@ -177,8 +131,8 @@ class MarkerDetector:
         if not math.isfinite(reproj) or reproj > self.max_reproj_px:
             return None
         body, r_body = self._body_pose(rvec, tvec)
-        pitch, roll = _pitch_roll(r_body)
-        return VisionFix(float(body[0]), float(body[1]), float(body[2]), yaw_of(r_body), pitch, roll,
+        pitch, roll = pitch_roll_of_rotation(r_body)
+        return VisionFix(float(body[0]), float(body[1]), float(body[2]), yaw_of_rotation(r_body), pitch, roll,
                          len(ids), reproj, tuple(int(i) for i in ids))
 
     def _body_pose(self, rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -191,8 +145,8 @@ class MarkerDetector:
     def _with_attitude(self, rvec: np.ndarray, tvec: np.ndarray, obj: np.ndarray, img: np.ndarray,
                        attitude: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         """Keep the solved yaw, take pitch/roll from the IMU, re-solve the camera position (linear)."""
-        yaw = yaw_of(self._body_pose(rvec, tvec)[1])
-        r_cam_to_room = body_to_room(yaw, *attitude) @ CAMERA_TO_BODY
+        yaw = yaw_of_rotation(self._body_pose(rvec, tvec)[1])
+        r_cam_to_room = body_to_room_rotation(yaw, *attitude) @ CAMERA_TO_BODY
         rays = cv2.undistortPoints(img.reshape(-1, 1, 2), self.k, self.dist).reshape(-1, 2)
         d = (r_cam_to_room @ np.column_stack([rays, np.ones(len(rays))]).T).T
         d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -202,11 +156,6 @@ class MarkerDetector:
         cam = np.linalg.lstsq(a, b, rcond=None)[0]
         r_room_to_cam = r_cam_to_room.T
         return cv2.Rodrigues(r_room_to_cam)[0], -r_room_to_cam @ cam
-
-def _pitch_roll(r_body_to_room: np.ndarray) -> tuple[float, float]:
-    pitch = math.degrees(math.asin(max(-1.0, min(1.0, r_body_to_room[2, 0]))))
-    return pitch, math.degrees(math.atan2(r_body_to_room[2, 1], r_body_to_room[2, 2]))
-
 
 class Source(enum.Flag):
     """Where the numbers of a Pose came from, and what was refused on the way."""
@@ -263,7 +212,7 @@ class PoseEstimator:
     def tof_z(self, tof_cm: float | None, pitch_deg: float, roll_deg: float) -> float | None:
         """Body height from a ToF range, or None for a missing / out-of-range reading."""
         c = self.config
-        if tof_cm is None or not math.isfinite(tof_cm) or tof_cm >= TOF_OUT_OF_RANGE_CM:
+        if tof_cm is None or not math.isfinite(tof_cm) or tof_cm >= TOF_OUT_OF_RANGE:
             return None
         if not c.tof_min_cm <= tof_cm <= c.tof_max_cm:
             return None

@@ -3,16 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from collector.control import (
-    ControlLimits,
-    PositionController,
-    RcCommand,
-    body_to_room,
-    room_to_body,
-    within_tolerance,
-    wrap_deg,
-)
+from collector.control import ControlLimits, PositionController, RcCommand, within_tolerance
 from collector.drone.base import TELLO
+from collector.frames import body_vector_to_room, room_vector_to_body, wrap_deg
 
 
 class LaggedPlant:
@@ -28,7 +21,8 @@ class LaggedPlant:
     def step(self, rc: RcCommand, dt: float) -> None:
         self.queue.append(rc.as_tuple())
         lr, fb, ud, yaw = self.queue.pop(0)
-        cx, cy = body_to_room(lr / 100 * TELLO.max_horizontal_speed, fb / 100 * TELLO.max_horizontal_speed, self.yaw)
+        scale = TELLO.max_horizontal_speed / 100
+        cx, cy = body_vector_to_room(lr * scale, fb * scale, self.yaw)
         cmd = np.array([cx, cy, ud / 100 * TELLO.max_vertical_speed])
         self.v += ((cmd - self.v) / np.array([self.tau, self.tau, 0.3]) + self.wind) * dt
         self.yaw_rate += (yaw / 100 * TELLO.max_yaw_rate - self.yaw_rate) / 0.2 * dt
@@ -88,9 +82,9 @@ def test_room_error_is_rotated_into_body_rc(yaw, expect):
 
 
 def test_frames_round_trip_and_left_is_plus_y_at_yaw_zero():
-    assert room_to_body(0.0, 1.0, 0.0) == pytest.approx((-1.0, 0.0))
+    assert room_vector_to_body(0.0, 1.0, 0.0) == pytest.approx((-1.0, 0.0))
     for yaw in (-135.0, 0.0, 33.0, 90.0):
-        assert body_to_room(*room_to_body(0.3, -0.7, yaw), yaw) == pytest.approx((0.3, -0.7))
+        assert body_vector_to_room(*room_vector_to_body(0.3, -0.7, yaw), yaw) == pytest.approx((0.3, -0.7))
 
 
 def test_saturation_limits_the_horizontal_vector_and_each_axis():
@@ -99,7 +93,7 @@ def test_saturation_limits_the_horizontal_vector_and_each_axis():
     rc = ctrl.update((5.0, 5.0, 2.0, 90.0), (0.0, 0.0, 1.0, 0.0), 0.1)
     assert math.hypot(rc.lr, rc.fb) <= 30 and math.hypot(rc.lr, rc.fb) >= 28  # saturated, direction kept
     assert rc.ud == 20 and rc.yaw == 25
-    room = body_to_room(rc.lr, rc.fb, 0.0)
+    room = body_vector_to_room(rc.lr, rc.fb, 0.0)
     assert room[0] == pytest.approx(room[1], abs=1.0)  # still heading diagonally to (5, 5)
 
 

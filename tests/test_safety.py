@@ -5,8 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from collector.control import RcCommand, body_to_room
+from collector.control import RcCommand
 from collector.drone.base import TELLO
+from collector.frames import body_vector_to_room
 from collector.grid import Box
 from collector.safety import SafetyGuard
 
@@ -32,7 +33,7 @@ def guard(**kw) -> SafetyGuard:
 
 def room_velocity(rc: RcCommand, yaw: float) -> tuple[float, float, float]:
     s = TELLO.max_horizontal_speed / 100
-    vx, vy = body_to_room(rc.lr * s, rc.fb * s, yaw)
+    vx, vy = body_vector_to_room(rc.lr * s, rc.fb * s, yaw)
     return vx, vy, rc.ud * TELLO.max_vertical_speed / 100
 
 

@@ -8,16 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from collector.drone.base import TOF_OUT_OF_RANGE, CameraIntrinsics
+from collector.frames import camera_position
 from collector.grid import ArucoFloor, Marker, load_grid
-from collector.sim.camera import CameraIntrinsics, FloorCamera
+from collector.sim.camera import FloorCamera
 from collector.vision import (
-    TOF_OUT_OF_RANGE_CM,
     EstimatorConfig,
     MarkerDetector,
     PoseEstimator,
     Source,
     VisionFix,
-    camera_position,
     normalize_ids,
 )
 
@@ -109,7 +109,7 @@ def test_jump_is_rejected_then_reacquired_when_lost():
 
 def test_tof_out_of_range_and_disagreement_fall_back_to_vision():
     est = PoseEstimator(config=CONFIG)
-    pose = est.update(0.0, fix_at(2.0, 2.0, z=1.0), tof_cm=TOF_OUT_OF_RANGE_CM)
+    pose = est.update(0.0, fix_at(2.0, 2.0, z=1.0), tof_cm=TOF_OUT_OF_RANGE)
     assert Source.TOF_REJECTED in pose.source and Source.VISION_Z in pose.source and pose.z == 1.0
     pose = est.update(0.1, fix_at(2.0, 2.0, z=1.0), tof_cm=150.0)
     assert Source.TOF_DISAGREES in pose.source and pose.z == 1.0

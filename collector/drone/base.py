@@ -1,6 +1,6 @@
 """The drone interface every adapter implements (simulated Tello, real Tello), LeRobot style.
 
-Frames and angles are those of `collector.vision` (its module docstring), so the simulator, the
+Frames and angles are those of `collector.frames` (its module docstring), so the simulator, the
 camera renderer and the pose estimator agree:
 
 - Room frame: metres, origin at a floor corner, x and y along the walls, z up.
@@ -17,14 +17,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from collector.vision import CameraIntrinsics
-
-TOF_OUT_OF_RANGE = 6553  # what the Tello prints for `tof` when it sees no floor
+TOF_OUT_OF_RANGE = 6553  # what the Tello prints for `tof` when it sees no floor (docs/tello.md#state)
 RC_LIMIT = 100
 AUTO_LAND_S = 15.0  # a Tello in SDK mode lands after this long without a command
 
@@ -65,6 +62,28 @@ class CameraFrame:
 
 
 @dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole model without distortion. Default: Tello EDU downward camera, 320 x 240 grey.
+
+    DJI publishes no calibration for it; fx = fy = 220 px gives a 72 x 57 degree field of view
+    (about what the lens shows) so a 20 cm marker spans 59 px at 0.75 m and 23 px at 1.95 m.
+    Calibrate the real camera and pass its numbers. cx, cy are in OpenCV's convention (pixel
+    centres at integers), so the image centre is ((w - 1) / 2, (h - 1) / 2).
+    """
+
+    fx: float = 220.0
+    fy: float = 220.0
+    cx: float = 159.5
+    cy: float = 119.5
+    width: int = 320
+    height: int = 240
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
 class DroneProfile:
     """What the planner and controller need to know about a drone. Defaults: Tello EDU, our choices.
 
@@ -78,21 +97,18 @@ class DroneProfile:
     takeoff_height: float = 0.8  # m above the floor after `takeoff`
     hover_endurance_s: float = 780.0  # seconds of hover from 100 % (about 13 minutes)
     min_takeoff_battery: int = 10  # %; a Tello refuses to take off below this
-    # Downward camera, 320 x 240, pinhole without distortion: the same numbers as
-    # `collector.vision.CameraIntrinsics` (DJI publishes none; calibrate a real camera).
-    fx: float = 220.0
-    fy: float = 220.0
-    cx: float = 159.5
-    cy: float = 119.5
-    image_size: tuple[int, int] = (320, 240)  # width, height
+    camera: CameraIntrinsics = CameraIntrinsics()  # the downward camera
     # Optical centre of the downward camera in the body frame (x forward, y left, z up), metres.
     camera_offset: tuple[float, float, float] = (0.03, 0.0, 0.0)
 
-    def intrinsics(self) -> CameraIntrinsics:
-        """As `collector.vision.CameraIntrinsics` (imported lazily: it pulls in OpenCV)."""
-        from collector.vision import CameraIntrinsics
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) of the downward camera's images."""
+        return self.camera.width, self.camera.height
 
-        return CameraIntrinsics(self.fx, self.fy, self.cx, self.cy, *self.image_size)
+    def intrinsics(self) -> CameraIntrinsics:
+        """TEMPORARY: `self.camera`, for collect.py and drone/sim.py until they read `profile.camera`."""
+        return self.camera
 
 
 TELLO = DroneProfile()
