@@ -2,7 +2,7 @@
 
 Frames and angles (room, body, camera, markers) are those of `collector.frames`.
 
-OpenCV 5 API (docs/opencv.md): `ArucoDetector`, `Board.matchImagePoints`, `solvePnP`.
+OpenCV 5 API (docs/libraries.md#opencv-aruco): `ArucoDetector`, `Board.matchImagePoints`, `solvePnP`.
 """
 
 from __future__ import annotations
