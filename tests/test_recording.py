@@ -40,7 +40,8 @@ SENSORS = [{"id": s.id, "position": list(s.position), "simulated": True} for s i
 
 def make_frame(rng: np.random.Generator, sensor_id: int = 1, seq: int = 0, *, layout: str = "lltf",
                secondary: int = 0, fwi: bool = False, gains: bool = True, order_pos_first: bool = False) -> CsiFrame:
-    """A frame whose raw bytes are built from its `csi` by the rules of docs/csi-formats.md#the-csi-buffer (not by the decoder)."""
+    """A frame whose raw bytes are built from its `csi` by the rules of docs/csi-formats.md#the-csi-buffer
+    (not by the decoder)."""
     re, im = rng.integers(-40, 41, size=(2, 52))
     csi = (re + 1j * im).astype(np.complex64)
     if layout == "lltf":  # filtered on the sensor: 52 pairs, imaginary first

@@ -5,7 +5,6 @@
 docs/recording-format.md.
 """
 
-from collector.recording.capture import CAPTURE_COLUMNS, LABEL_FIELDS
 from collector.recording.meta import (
     META_NAME,
     ORDER_NEG_FIRST,
@@ -19,6 +18,6 @@ from collector.recording.reader import Frames, Run, read_run, read_runs
 from collector.recording.writer import RunWriter
 
 __all__ = [
-    "CAPTURE_COLUMNS", "LABEL_FIELDS", "META_NAME", "ORDER_NEG_FIRST", "ORDER_POS_FIRST", "Frames", "RecordingError",
-    "RecordingWriteError", "Run", "RunWriter", "capture_path", "read_run", "read_runs", "safe_run_dir",
+    "META_NAME", "ORDER_NEG_FIRST", "ORDER_POS_FIRST", "Frames", "RecordingError", "RecordingWriteError", "Run",
+    "RunWriter", "capture_path", "read_run", "read_runs", "safe_run_dir",
 ]
