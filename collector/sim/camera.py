@@ -15,8 +15,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from collector.drone.base import CameraIntrinsics
+from collector.frames import CAMERA_TO_BODY, body_to_room_rotation
 from collector.grid import ArucoFloor
-from collector.vision import CAMERA_TO_BODY, CameraIntrinsics, body_to_room, marker_axes
+from collector.vision import marker_axes
 
 __all__ = ["CameraIntrinsics", "FloorCamera"]
 
@@ -65,7 +67,7 @@ class FloorCamera:
     def room_to_camera(self, position: np.ndarray, yaw_deg: float, pitch_deg: float = 0.0,
                        roll_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(R, t) with p_cam = R @ p_room + t, for a camera at `position` on a drone at this attitude."""
-        r = (body_to_room(yaw_deg, pitch_deg, roll_deg) @ CAMERA_TO_BODY).T
+        r = (body_to_room_rotation(yaw_deg, pitch_deg, roll_deg) @ CAMERA_TO_BODY).T
         return r, -r @ np.asarray(position, float).reshape(3)
 
     def render(self, position: np.ndarray, yaw_deg: float, pitch_deg: float = 0.0,

@@ -211,7 +211,7 @@ class SimTello:
                 return None
             if self._frame is not None and abs(self._frame.time - t_cap) < 1e-9:
                 return self._frame
-            from collector.vision import camera_position
+            from collector.frames import camera_position
 
             x, y, z, yaw, pitch, roll = self.true_pose_full(t_cap)
             body = (x, y, max(z, 0.02))  # on the pad the lens still sits above the floor
