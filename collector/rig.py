@@ -259,7 +259,7 @@ class Rig:
         from collector.sim.faults import FaultyCamera
 
         plan = opts.faults
-        camera = FloorCamera(grid.aruco, TELLO.intrinsics(), opts.seed)
+        camera = FloorCamera(grid.aruco, TELLO.camera, opts.seed)
         self.sim_drone = make_drone("sim", clock=self.clock, grid=grid, seed=opts.seed,
                                     camera=FaultyCamera(camera, plan, self.clock) if plan else camera,
                                     faults=(plan.drone if plan and plan.drone else None) or SimFaults())
@@ -295,7 +295,7 @@ class Rig:
         from collector.vision import EstimatorConfig, MarkerDetector, PoseEstimator
 
         profile = self.drone.profile if self.drone is not None else TELLO
-        detector = MarkerDetector(self.grid.aruco, profile.intrinsics(), camera_offset=profile.camera_offset)
+        detector = MarkerDetector(self.grid.aruco, profile.camera, camera_offset=profile.camera_offset)
         return PoseEstimator(detector, EstimatorConfig())
 
     def close(self) -> None:

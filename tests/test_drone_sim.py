@@ -300,7 +300,7 @@ def test_rendered_frame_gives_back_the_true_pose_through_vision():
     fly(drone, clock, (0, 0, 0, 0), 2.0)
     f = drone.frame()
     assert f.image.shape == (240, 320) and f.image.dtype == np.uint8
-    det = vision.MarkerDetector(GRID.aruco, drone.profile.intrinsics(), camera_offset=drone.profile.camera_offset)
+    det = vision.MarkerDetector(GRID.aruco, drone.profile.camera, camera_offset=drone.profile.camera_offset)
     fix = det.detect(f.image)
     assert fix is not None
     x, y, z, yaw = drone.true_pose(f.time)

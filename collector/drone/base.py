@@ -107,9 +107,6 @@ class DroneProfile:
         """(width, height) of the downward camera's images."""
         return self.camera.width, self.camera.height
 
-    def intrinsics(self) -> CameraIntrinsics:
-        """TEMPORARY: `self.camera`, for collect.py and drone/sim.py until they read `profile.camera`."""
-        return self.camera
 
 
 TELLO = DroneProfile()

@@ -39,6 +39,7 @@ from collector.drone.base import (
     DroneState,
     clamp_rc,
 )
+from collector.frames import body_vector_to_room, room_vector_to_body, wrap_deg
 from collector.grid import Grid
 
 G = 9.81
@@ -245,7 +246,7 @@ class SimTello:
         with self._lock:
             self._advance()
             b = self._body
-            return b.x, b.y, b.z, _wrap(b.yaw)
+            return b.x, b.y, b.z, wrap_deg(b.yaw)
 
     def true_pose(self, t: float) -> tuple[float, float, float, float]:
         """(x, y, z, yaw_deg) at clock time t, interpolated; t past the newest sample gives the newest."""
@@ -267,7 +268,7 @@ class SimTello:
                 w = (t - h[i - 1, 0]) / (h[i, 0] - h[i - 1, 0])
                 row = h[i - 1, 1:] + w * (h[i, 1:] - h[i - 1, 1:])
             x, y, z, yaw, pitch, roll = (float(v) for v in row)
-            return x, y, z, _wrap(yaw), pitch, roll
+            return x, y, z, wrap_deg(yaw), pitch, roll
 
     def true_velocity_now(self) -> tuple[float, float, float]:
         with self._lock:
@@ -361,15 +362,12 @@ class SimTello:
                 self._mode = TAKEOFF
             return
 
-        # Body forward in the room is (cos yaw, -sin yaw), body right is (-sin yaw, -cos yaw).
-        h = math.radians(b.yaw)
-        ch, sh = math.cos(h), math.sin(h)
         cvx = cvy = cvz = 0.0
         yaw_cmd = 0.0
         if self._mode == FLYING:
             lr, fb, ud, yaw = self._rc
             vf, vr = fb / 100 * p.max_horizontal_speed, lr / 100 * p.max_horizontal_speed
-            cvx, cvy = vf * ch - vr * sh, -vf * sh - vr * ch
+            cvx, cvy = body_vector_to_room(vr, vf, b.yaw)
             cvz = ud / 100 * p.max_vertical_speed
             yaw_cmd = yaw / 100 * p.max_yaw_rate
         elif self._mode == TAKEOFF:
@@ -385,8 +383,9 @@ class SimTello:
             ax, ay = ax * s.max_horizontal_accel / an, ay * s.max_horizontal_accel / an
         az = max(-s.max_vertical_accel, min(s.max_vertical_accel, (cvz - b.vz) / s.vertical_tau_s))
         # The tilt shows the acceleration the drone itself produces, not the wind's.
-        b.pitch = -math.degrees(math.atan2(ax * ch - ay * sh, G))
-        b.roll = math.degrees(math.atan2(-ax * sh - ay * ch, G))
+        a_right, a_fwd = room_vector_to_body(ax, ay, b.yaw)
+        b.pitch = -math.degrees(math.atan2(a_fwd, G))
+        b.roll = math.degrees(math.atan2(a_right, G))
         b.vx += (ax + wind[0]) * dt
         b.vy += (ay + wind[1]) * dt
         b.vz += (az + wind[2]) * dt
@@ -450,14 +449,12 @@ class SimTello:
             self._baro_drift += rng.normal(0.0, s.baro_drift_cm_per_sqrt_s * math.sqrt(1.0 / s.state_rate_hz))
         step = s.height_step_cm
         height = int(round((b.z * 100 + self._baro_drift) / step) * step) if flying else 0
-        h = math.radians(b.yaw)
-        fwd = b.vx * math.cos(h) - b.vy * math.sin(h)
-        right = -b.vx * math.sin(h) - b.vy * math.cos(h)
+        right, fwd = room_vector_to_body(b.vx, b.vy, b.yaw)
         if self.faults.stale_state and self._state is not None:
             return
         self._state = DroneState(
             time=self._t, battery=int(round(self.battery)), tof_cm=tof, height_cm=height,
-            pitch=float(round(b.pitch)), roll=float(round(b.roll)), yaw=float(round(_wrap(b.yaw - self._yaw0))),
+            pitch=float(round(b.pitch)), roll=float(round(b.roll)), yaw=float(round(wrap_deg(b.yaw - self._yaw0))),
             vgx=float(round(fwd * 100)), vgy=float(round(right * 100)), vgz=float(round(b.vz * 100)), flying=flying,
         )
 
@@ -465,10 +462,5 @@ class SimTello:
         if self._camera is None:
             from collector.sim.camera import FloorCamera  # lazy: the camera needs OpenCV and a floor
 
-            self._camera = FloorCamera(self.grid.aruco, self.profile.intrinsics(), self.seed)
+            self._camera = FloorCamera(self.grid.aruco, self.profile.camera, self.seed)
         return self._camera
-
-
-def _wrap(deg: float) -> float:
-    """Degrees into [-180, 180)."""
-    return (deg + 180.0) % 360.0 - 180.0

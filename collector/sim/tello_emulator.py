@@ -26,6 +26,7 @@ import numpy as np
 
 from collector.clock import Clock
 from collector.drone.base import DroneError
+from collector.frames import body_axes, wrap_deg
 from collector.sim.drone import SimTello
 
 log = logging.getLogger(__name__)
@@ -291,8 +292,7 @@ class TelloEmulator:
 
     def _fly(self, step: tuple[int, int, int], metres: float) -> bool:
         x, y, z, yaw = self.drone.true_pose_now()
-        h = math.radians(yaw)
-        fwd, right = np.array([math.cos(h), -math.sin(h)]), np.array([-math.sin(h), -math.cos(h)])
+        fwd, right = body_axes(yaw)
         target = np.array([x, y]) + metres * (step[0] * fwd + step[1] * right)
         target_z = z + metres * step[2]
         limit = min(100, int(self.speed_cm_s / (self.drone.profile.max_horizontal_speed * 100) * 100))
@@ -300,8 +300,8 @@ class TelloEmulator:
         while self.clock.now() < t_end and self.drone.is_flying and not self._stop.is_set():
             x, y, z, yaw = self.drone.true_pose_now()
             err = target - np.array([x, y])
-            h = math.radians(yaw)
-            e_fwd, e_right = err @ [math.cos(h), -math.sin(h)], err @ [-math.sin(h), -math.cos(h)]
+            fwd, right = body_axes(yaw)
+            e_fwd, e_right = err @ fwd, err @ right
             e_up = target_z - z
             speed = math.hypot(*self.drone.true_velocity_now())
             if math.hypot(e_fwd, e_right, e_up) < 0.04 and speed < 0.1:
@@ -317,7 +317,7 @@ class TelloEmulator:
         prev, prev_t = None, self.clock.now()
         while self.clock.now() < t_end and self.drone.is_flying and not self._stop.is_set():
             now = self.clock.now()
-            err = (target - self.drone.true_pose_now()[3] + 180.0) % 360.0 - 180.0
+            err = wrap_deg(target - self.drone.true_pose_now()[3])
             rate = abs(err - prev) / max(now - prev_t, 1e-3) if prev is not None else math.inf
             if abs(err) < 2.0 and rate < 10.0:
                 return True
