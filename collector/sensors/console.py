@@ -197,9 +197,9 @@ class ConsoleSensor:
             self._boot_seen = False
             self._write("")
             self._write("restart")
-            self._wait(lambda: self._boot_seen, min(2.0, s.boot_timeout_s))
+            self._wait(lambda: self._boot_seen, min(1.0, s.boot_timeout_s))
             self._prompt = False
-        if not self._wait(lambda: self._prompt, s.boot_timeout_s, poke_s=1.0):
+        if not self._wait(lambda: self._prompt, s.boot_timeout_s, poke_s=0.5):
             if not self.bytes_seen:
                 return (f"{self.name}: nothing received in {s.boot_timeout_s:.0f} s; check that the board is "
                         "powered and on this port, and that no other program (idf.py monitor, esp_csi_tool.py) "

@@ -9,7 +9,7 @@ simulated drone's, in the direct topology) it prints one CSI line per ping reply
 (`CSI_DATA,...,"[v,v,...]"`, header with the chip's column names first), the CSI computed by the simulated
 world for the drone's true pose at that moment. Like the current firmware it pings its gateway by itself
 once it has an address (`radar --send_data_interval MS`, default 10 ms); `auto_ping=False` models builds
-that need an explicit `ping -i MS`.
+that need an explicit `ping -i MS` (and have no `--send_data_interval`).
 
 Serial is wall time: the clock must run in real time (`WallClock` or `SimClock(speed=...)`), as for the
 Tello emulator. Faults (`ConsoleFaults`): a reboot at a given time (boot log again, every setting lost), lost
@@ -56,6 +56,7 @@ class ConsoleFaults:
     foreign_rate: float = 0.0  # share of extra lines from another transmitter (FOREIGN_MAC)
     mute: bool = False  # prints nothing readable (wrong baud rate, other firmware): never a prompt
     join_fails: bool = False  # the access point never answers (full, out of range, wrong password)
+    silent: bool = False  # joins but prints no CSI (e.g. its filter keeps only another transmitter's frames)
 
 
 class ConsoleEmulator:
@@ -152,6 +153,9 @@ class ConsoleEmulator:
                 continue
             except OSError:
                 return
+            if self.faults.mute:  # at the wrong baud rate every byte is noise, both ways
+                self._write(bytes(self._rng.randrange(256) for _ in range(8 * len(data))))
+                continue
             for byte in data:
                 c = bytes([byte])
                 if time.monotonic() < self._ready_at or self.faults.mute:
@@ -214,6 +218,8 @@ class ConsoleEmulator:
                     opts[a] = args[i]
             else:
                 return f'invalid option "{a}"'
+            if a == "--send_data_interval" and not self.auto_ping:
+                return f'invalid option "{a}"'  # builds without their own pings have no such option
             i += 1
         with self._lock:
             if all(k in opts for k in ("--collect_number", "--collect_tagets", "--collect_duration")):
@@ -316,7 +322,8 @@ class ConsoleEmulator:
                 self._boot()
                 continue
             with self._lock:
-                rate = sum(1000.0 / i for i in self.pings) if self.connected and self.csi_on else 0.0
+                on = self.connected and self.csi_on and not self.faults.silent
+                rate = sum(1000.0 / i for i in self.pings) if on else 0.0
                 if self._collect_until is not None and time.monotonic() >= self._collect_until:
                     self.collect_number, self.taget, self._collect_until = 0, "unknown", None
             if rate <= 0:
