@@ -138,7 +138,10 @@ def test_sensor_reboot_mid_flight_is_configured_again():
         assert sensors.check() == {1: None, 2: None, 3: None}
         fault.reboot_at = (clock.now() + 1.0,)  # 1 s into the next capture
         _, during = _capture(sensors, n=100)
-        assert len(during.frames[1]) == 100 and len(during.frames[2]) < 100 and 2 in during.timed_out
+        assert len(during.frames[1]) == 100 and sensors.sensors[2].reboots == 1
+        seqs = [f.seq for f in during.frames[2]]
+        restart = next(i for i in range(1, len(seqs)) if seqs[i] < seqs[i - 1])  # the chip's counter restarted
+        assert during.frames[2][restart].host_time - during.frames[2][restart - 1].host_time > 0.2  # the outage
         deadline = time.monotonic() + 8
         while sensors.sensors[2].state != "streaming" and time.monotonic() < deadline:
             time.sleep(0.05)

@@ -76,6 +76,7 @@ class ConsoleSensor:
         self._serial: serial.SerialBase | None = None
         self._pending = b""
         self._prompt = False
+        self._echo: str | None = None  # the command whose echo is awaited
         self._boot_seen = False
         self._lock = threading.Lock()
         self._capture: _Capture | None = None
@@ -99,14 +100,27 @@ class ConsoleSensor:
         self.bytes_seen += len(chunk)
         self._pending += chunk
         *lines, self._pending = self._pending.split(b"\n")
+        for line in lines:
+            self._on_line(self._prompts(line.rstrip(b"\r")))
         if self._pending.endswith(PROMPT):
-            self._prompt = True
+            self._prompts(self._pending)
             self._pending = b""
         elif len(self._pending) > MAX_LINE_CHARS:  # no newline in sight: garbage on the wire
             self.skipped["oversized"] += 1
             self._pending = b""
-        for line in lines:
-            self._on_line(line.rstrip(b"\r"))
+
+    def _prompts(self, line: bytes) -> bytes:
+        """Note the prompts in a line (a prompt counts once the echo of the command sent has come back:
+        one before it is the previous command's) and return the line without them."""
+        if PROMPT not in line and self._echo is None:
+            return line
+        parts = line.split(PROMPT)
+        for i, part in enumerate(parts):
+            if i and self._echo is None:
+                self._prompt = True
+            if self._echo is not None and self._echo.encode() in part:
+                self._echo = None
+        return b"".join(parts)
 
     def _on_line(self, line: bytes) -> None:
         if line.startswith(_BOOT):
@@ -116,8 +130,6 @@ class ConsoleSensor:
         at = line.find(b"CSI_DATA")
         if at < 0:
             text = line.decode("utf-8", "replace").strip()
-            if text.startswith(PROMPT.decode()):
-                text = text[len(PROMPT):]
             if text:
                 self.recent.append(text[:160])
                 if self._answer is not None:
@@ -174,7 +186,7 @@ class ConsoleSensor:
 
     def _command(self, command: str, timeout_s: float = 2.0) -> str | None:
         """Run one console command; None when it was accepted, else the console's complaint."""
-        self._prompt, self._answer = False, []
+        self._prompt, self._answer, self._echo = False, [], command
         self.recent.append(f"> {command}")
         self._write(command)
         try:
@@ -182,7 +194,7 @@ class ConsoleSensor:
                 return f"no prompt after `{command}` within {timeout_s:.0f} s"
             return next((text for text in self._answer if any(e in text for e in _ERRORS)), None)
         finally:
-            self._answer = None
+            self._answer = self._echo = None
 
     def _last(self) -> str:
         lines = [t for t in self.recent if not t.startswith("> ")][-3:]
