@@ -1,0 +1,69 @@
+"""The quick grid's captures through three emulated console_test sensors, driven the way the mission drives
+any sensor port (start_capture, poll while holding, stop_capture), saved with RunWriter and read back.
+
+The drone is scripted here (it sits on each target while that target is captured); `collect --hardware` with
+the simulated drone flying is wired in collector/rig.py (see the report of this branch).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from collector.clock import SimClock
+from collector.grid import load_grid
+from collector.hardware import parse_hardware
+from collector.recording import RunWriter, read_run
+from collector.sensors.console_port import open_console_sensors
+from collector.sim.console_emulator import ConsoleFaults, start_console_emulators
+from collector.sim.world import WorldSettings
+
+ROOT = Path(__file__).resolve().parents[1]
+GRID = load_grid(ROOT / "grids" / "quick.yaml")
+
+
+def test_quick_grid_captures_through_three_emulated_serial_sensors(tmp_path):
+    clock = SimClock(speed=4.0)  # serial is wall time: a real-time clock, 4x faster than real
+    at = {"xyz": (3.0, 3.0, 0.0)}
+    truth = lambda t: (*at["xyz"], 0.0)  # noqa: E731
+    faults = {3: ConsoleFaults(drop_rate=0.05, glue_rate=0.05)}
+    ports, closer = start_console_emulators(GRID, truth, clock, WorldSettings(seed=1), faults=faults)
+    hw = parse_hardware({"network": {"ssid": "TELLO-5A3CE1"},
+                         "sensors": [{"id": i, "serial": p} for i, p in ports.items()],
+                         "console": {"boot_timeout_s": 3, "join_timeout_s": 3, "csi_timeout_s": 2}}, "hw.yaml")
+    sensors = open_console_sensors(hw, GRID, clock, simulated=True)
+    cap = GRID.capture
+    try:
+        assert sensors.check() == {1: None, 2: None, 3: None}
+        writer = RunWriter.create(tmp_path, GRID, session=0, seed=1, drone="scripted", sensors_meta=sensors.describe())
+        lost = dict.fromkeys(sensors.ids, 0)
+        for k, target in enumerate(GRID.targets()):
+            at["xyz"] = target.xyz
+            started = sensors.start_capture(f"{target.point_id}-{k}", cap.frames, cap.rate_hz)
+            t0 = clock.now()
+            while not sensors.poll() and clock.now() - t0 < 2.0 * cap.frames / cap.rate_hz + 2.0:
+                clock.sleep(0.2)  # the mission's hold step
+            result = sensors.stop_capture()
+            assert started == {1, 2, 3} and not result.unacked
+            frames = [f for sid in sorted(result.frames) for f in result.frames[sid]]
+            writer.write_capture(target, frames)
+            for sid, st in result.stats.items():
+                lost[sid] += st.lost
+        writer.set_status("complete")
+    finally:
+        sensors.close()
+        closer()
+    run = read_run(writer.run_dir)
+    assert run.meta["status"] == "complete" and [s["kind"] for s in run.meta["sensors"]] == ["serial"] * 3
+    f = run.frames
+    for pid in np.unique(f.point_id):
+        for sid in (1, 2, 3):
+            n = int(((f.point_id == pid) & (f.sensor_id == sid)).sum())
+            assert 0.9 * cap.frames <= n <= cap.frames, (pid, sid, n)  # the window outlasts 2 % radio loss
+    injected = closer.emulators[3].injected
+    assert lost[1] == lost[2] == 0 and 0 < lost[3] <= injected["dropped"] + injected["glued"]
+    # each point's CSI comes from the simulated world at that point: the sensors see different amplitudes
+    pids = sorted(np.unique(f.point_id))
+    amp = {pid: np.nanmean(np.abs(f.csi[(f.point_id == pid) & (f.sensor_id == 1)]), axis=0) for pid in pids}
+    assert np.linalg.norm(amp[pids[0]] - amp[pids[-1]]) > 0.5
