@@ -190,3 +190,21 @@ def test_preflight_port_missing_and_port_silent(tmp_path):
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_unplugged_mid_flight_is_reported_and_the_others_go_on():
+    clock = WallClock()
+    ports, closer = start_console_emulators(GRID, _pose, clock)
+    sensors = ConsoleSensors(_hw(ports), GRID, clock)
+    try:
+        assert sensors.check(rate_window_s=0.3) == {1: None, 2: None, 3: None}
+        closer.emulators[1].close()  # the pty's other end is gone: as a pulled USB cable
+        deadline = time.monotonic() + 5
+        while sensors.sensors[1].state != "failed" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert "sensor 1" in sensors.sensors[1].problem and "check the USB cable" in sensors.sensors[1].problem
+        started, result = _capture(sensors, n=20)
+        assert started == {2, 3} and result.unacked == [1] and len(result.frames[2]) == 20
+    finally:
+        sensors.close()
+        closer()

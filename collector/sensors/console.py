@@ -152,8 +152,8 @@ class ConsoleSensor:
                     cap.bad += 1
                 return
             self.macs[result.mac] = self.macs.get(result.mac, 0) + 1
-            if self.drone_mac is None and self.network.topology == "direct":
-                self.drone_mac = result.mac  # direct topology: the AP answering the pings is the drone
+            if self.drone_mac is None and self.network.topology == "direct" and self.state == "starting":
+                self.drone_mac = result.mac  # direct, joined, no bssid in the log: the AP answering is the drone
             in_window = cap is not None and cap.t0 <= result.host_time <= cap.t_end
             if in_window:
                 cap.seqs.append(result.seq)
@@ -259,12 +259,23 @@ class ConsoleSensor:
         return None
 
     def _run(self) -> None:
-        try:
-            self._serial = self._opener(self.port, self.baud)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            self._fail(f"{self.name}: cannot open the serial port: {exc}; check the USB cable, the port name "
-                       "(ls /dev/ttyUSB* /dev/ttyACM*) and that you may use it (the dialout group)")
-            return
+        """Open, configure, stream; configure again after a reboot, reopen after the port went away."""
+        while not self._stop.is_set():
+            try:
+                self._serial = self._opener(self.port, self.baud)
+            except (serial.SerialException, OSError, ValueError) as exc:
+                self._fail(f"{self.name}: cannot open the serial port: {exc}; check the USB cable, the port name "
+                           "(ls /dev/serial/by-id/) and that you may use it (the dialout group)")
+                self._stop.wait(1.0)
+                continue
+            try:
+                self._session()
+            except _Unplugged as exc:
+                self._fail(f"{self.name}: the serial port failed: {exc}; check the USB cable")
+                self._serial.close()
+                self._stop.wait(1.0)
+
+    def _session(self) -> None:
         restart = True
         while not self._stop.is_set():
             try:
@@ -282,9 +293,6 @@ class ConsoleSensor:
             except _Rebooted:
                 self.reboots += 1
                 log.warning("%s rebooted (boot log in its stream); configuring it again", self.name)
-            except _Unplugged as exc:
-                self._fail(f"{self.name}: the serial port failed: {exc}; check the USB cable")
-                return
 
     def _stream(self) -> None:
         while not self._stop.is_set():
@@ -294,9 +302,11 @@ class ConsoleSensor:
 
     def _fail(self, problem: str) -> None:
         with self._lock:
+            repeated = problem == self.problem
             self.state, self.problem = "failed", problem
             self._changed.notify_all()
-        log.warning("%s", problem)
+        if not repeated:
+            log.warning("%s", problem)
 
     # -- for ConsoleSensors --------------------------------------------------------------------------------
 
