@@ -78,7 +78,7 @@ def test_emulator_answers_like_the_firmware_through_pyserial():
 @pytest.mark.parametrize("rig", [dict(faults={2: ConsoleFaults(foreign_rate=0.4)})], indirect=True)
 def test_prompt_join_capture_and_mac_filter(rig):
     sensors, emulators = rig
-    assert sensors.check() == {1: None, 2: None, 3: None}
+    assert sensors.check(rate_window_s=0.3) == {1: None, 2: None, 3: None}
     started, result = _capture(sensors)
     assert started == {1, 2, 3} and result.complete and not result.timed_out
     for sid in (1, 2, 3):
@@ -102,7 +102,7 @@ def test_prompt_join_capture_and_mac_filter(rig):
 @pytest.mark.parametrize("rig", [dict(auto_ping=False)], indirect=True)
 def test_older_build_without_own_pings_gets_ping_command(rig):
     sensors, emulators = rig
-    assert sensors.check() == {1: None, 2: None, 3: None}
+    assert sensors.check(rate_window_s=0.3) == {1: None, 2: None, 3: None}
     assert "ping -i 20" in emulators[1].commands
     assert _capture(sensors)[1].complete
 
@@ -110,7 +110,7 @@ def test_older_build_without_own_pings_gets_ping_command(rig):
 @pytest.mark.parametrize("rig", [dict(faults={3: ConsoleFaults(drop_rate=0.15)})], indirect=True)
 def test_lines_lost_on_the_wire_are_counted_from_sequence_gaps(rig):
     sensors, emulators = rig
-    assert sensors.check()[3] is None
+    assert sensors.check(rate_window_s=0.3)[3] is None
     _, result = _capture(sensors, n=60)
     st = result.stats[3]
     assert st.frames == len(result.frames[3]) >= 50 and 3 <= st.lost <= 25
@@ -120,7 +120,7 @@ def test_lines_lost_on_the_wire_are_counted_from_sequence_gaps(rig):
 @pytest.mark.parametrize("rig", [dict(faults={1: ConsoleFaults(glue_rate=0.3)})], indirect=True)
 def test_log_text_glued_into_csi_lines(rig):
     sensors, emulators = rig
-    assert sensors.check()[1] is None
+    assert sensors.check(rate_window_s=0.3)[1] is None
     _, result = _capture(sensors, n=60)
     s = sensors.sensors[1]
     assert emulators[1].injected["glued"] > 10
@@ -135,7 +135,7 @@ def test_sensor_reboot_mid_flight_is_configured_again():
     ports, closer = start_console_emulators(GRID, _pose, clock, faults={2: fault})
     sensors = ConsoleSensors(_hw(ports), GRID, clock)
     try:
-        assert sensors.check() == {1: None, 2: None, 3: None}
+        assert sensors.check(rate_window_s=0.3) == {1: None, 2: None, 3: None}
         fault.reboot_at = (clock.now() + 1.0,)  # 1 s into the next capture
         _, during = _capture(sensors, n=100)
         assert len(during.frames[1]) == 100 and sensors.sensors[2].reboots == 1
@@ -169,7 +169,7 @@ def test_preflight_failures_name_sensor_what_was_seen_and_what_to_check(faults, 
     ports, closer = start_console_emulators(GRID, _pose, clock, faults={2: faults} if faults else None)
     sensors = ConsoleSensors(_hw({2: ports[2]}, network), GRID, clock)
     try:
-        problem = sensors.check()[2]
+        problem = sensors.check(rate_window_s=0.3)[2]
         assert problem is not None and problem.startswith(f"sensor 2 ({ports[2]}): ") and fragment in problem, problem
         assert "check" in problem
         assert sensors.start_capture("0-1", 10, 50.0) == set()  # nothing starts on a sensor that is not streaming

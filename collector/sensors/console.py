@@ -33,6 +33,7 @@ from collector.sensors.client import SensorStats
 log = logging.getLogger("ciuav.console")
 PROMPT = b"csi> "
 _BOOT = (b"ESP-ROM:", b"rst:0x", b"ets ")  # first lines of an ESP32-S3 (or ESP32) boot
+_ANSI = re.compile(rb"\x1b\[[0-9;]*[A-Za-z]")  # ESP-IDF colours its log lines
 _ERRORS = ("Unrecognized command", "non-zero error code", "invalid option", "missing option", "requires an argument")
 _IP = re.compile(r"sta ip: ([\d.]+)")
 _BSSID = re.compile(r"bssid(?: =|:) ([0-9a-fA-F:]{17})")
@@ -100,7 +101,11 @@ class ConsoleSensor:
         self.bytes_seen += len(chunk)
         self._pending += chunk
         *lines, self._pending = self._pending.split(b"\n")
+        if b"\x1b" in self._pending:
+            self._pending = _ANSI.sub(b"", self._pending)
         for line in lines:
+            if b"\x1b" in line:
+                line = _ANSI.sub(b"", line)
             self._on_line(self._prompts(line.rstrip(b"\r")))
         if self._pending.endswith(PROMPT):
             self._prompts(self._pending)
@@ -123,7 +128,7 @@ class ConsoleSensor:
         return b"".join(parts)
 
     def _on_line(self, line: bytes) -> None:
-        if line.startswith(_BOOT):
+        if line.startswith(_BOOT) or b"ESP-ROM:" in line:
             self._boot_seen = True
             if self.state == "streaming":
                 raise _Rebooted()

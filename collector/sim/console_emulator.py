@@ -107,7 +107,8 @@ class ConsoleEmulator:
         return int((time.monotonic() - self._boot_wall) * 1000)
 
     def _log(self, tag: str, text: str, level: str = "I") -> None:
-        self._write(f"{level} ({self._ms()}) {tag}: {text}\r\n".encode())
+        colour = {"I": "32", "W": "33", "E": "31"}[level]  # ESP-IDF's default CONFIG_LOG_COLORS
+        self._write(f"\x1b[0;{colour}m{level} ({self._ms()}) {tag}: {text}\x1b[0m\r\n".encode())
 
     def _boot(self) -> None:
         """Power-on (or reset): every setting is back to the firmware's defaults."""
