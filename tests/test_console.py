@@ -15,7 +15,8 @@ from collector.clock import WallClock
 from collector.grid import load_grid
 from collector.hardware import parse_hardware
 from collector.sensors.console_port import ConsoleSensors
-from collector.sim.console_emulator import FAIL, FOREIGN_MAC, ConsoleFaults, start_console_emulators
+from collector.sim.console_emulator import FAIL, FOREIGN_MAC, ConsoleFaults
+from collector.sim.console_sensors import start_console_emulators
 from collector.sim.world import DRONE_MAC, WorldSettings
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -393,39 +393,3 @@ class ConsoleEmulator:
             except OSError:
                 pass
 
-
-def start_console_emulators(grid, true_pose: Callable[[float], tuple], clock: Clock, world_settings=None,
-                            faults: dict[int, ConsoleFaults] | None = None, ssid: str = "TELLO-5A3CE1",
-                            password: str | None = None, auto_ping: bool = True,
-                            ) -> tuple[dict[int, str], EmulatorSet]:
-    """One emulated console_test sensor per grid sensor, measuring the simulated drone (the AP of the direct
-    topology). Returns ({sensor id: pty path}, closer); `closer()` stops them, `closer.emulators` holds them."""
-    from collector.sim.world import DRONE_MAC, CsiWorld, WorldSettings
-
-    settings = world_settings or WorldSettings()
-    world = CsiWorld(grid, settings)
-    lock = threading.Lock()  # CsiWorld keeps per-sensor AGC memory: one call at a time
-    emulators = {}
-    for s in grid.room.sensors:
-        rng = np.random.default_rng([settings.seed, settings.session, s.id, 77])
-        seqs = iter(range(2**62))
-
-        def source(times, sid=s.id, rng=rng, seqs=seqs):
-            positions = np.array([true_pose(t)[:3] for t in times])
-            with lock:
-                return world.frame_list(sid, positions, times, [next(seqs) for _ in times], rng)
-
-        emulators[s.id] = ConsoleEmulator(s.id, source, clock, ssid, password, DRONE_MAC,
-                                          (faults or {}).get(s.id), seed=settings.seed, auto_ping=auto_ping,
-                                          channel=grid.channel)
-
-    return {sid: e.port for sid, e in emulators.items()}, EmulatorSet(emulators)
-
-
-class EmulatorSet:
-    def __init__(self, emulators: dict[int, ConsoleEmulator]):
-        self.emulators = emulators
-
-    def __call__(self) -> None:
-        for e in self.emulators.values():
-            e.close()
