@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import serial
 
-from collector.clock import WallClock
+from collector.clock import SimClock, WallClock
 from collector.grid import load_grid
 from collector.hardware import parse_hardware
 from collector.sensors.console_port import ConsoleSensors
@@ -209,3 +209,12 @@ def test_unplugged_mid_flight_is_reported_and_the_others_go_on():
     finally:
         sensors.close()
         closer()
+
+
+def test_serial_needs_a_real_time_clock():
+    from collector.sim.console_emulator import ConsoleEmulator
+
+    with pytest.raises(ValueError, match="real-time clock"):
+        ConsoleEmulator(1, lambda times: [], SimClock(), "TELLO-5A3CE1", None, DRONE_MAC)
+    with pytest.raises(ValueError, match="real-time clock"):
+        ConsoleSensors(_hw({1: "/dev/null"}), GRID, SimClock())

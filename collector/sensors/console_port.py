@@ -27,6 +27,8 @@ class ConsoleSensors:
         links = hw.serial_sensors
         if not links:
             raise ValueError(f"{hw.source}: no serial sensors")
+        if getattr(clock, "realtime", True) is False:  # a lockstep SimClock would stamp lines with frozen time
+            raise ValueError("serial sensors need a real-time clock: WallClock or SimClock(speed=...)")
         self.clock, self.simulated, self.settings = clock, simulated, hw.console
         self.rate_hz = grid.capture.rate_hz
         self.positions = {s.id: list(s.position) for s in grid.room.sensors}
