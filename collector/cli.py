@@ -45,11 +45,39 @@ def _sigterm(*_: object) -> None:
     raise KeyboardInterrupt("SIGTERM")
 
 
+class _ConsoleFormat(logging.Formatter):
+    """A plain line for INFO, the level in front of a warning or an error."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = super().format(record)
+        return text if record.levelno < logging.WARNING else f"{record.levelname.lower()}: {text}"
+
+
+_console: logging.Handler | None = None
+
+
+def _setup_logging(quiet: bool) -> None:
+    """Console: INFO (WARNING with --quiet); the run's collect.log (collector.progress): our DEBUG too."""
+    global _console
+    root = logging.getLogger()
+    if _console is not None:  # main() called again in one process (tests)
+        root.removeHandler(_console)
+    _console = console = logging.StreamHandler(sys.stderr)
+    console.setFormatter(_ConsoleFormat("%(message)s"))
+    # The console's threshold is a filter, not a handler level: logging_redirect_tqdm carries a handler's
+    # filters over to the handler it puts in its place while the bar is shown, but not its level.
+    threshold = logging.WARNING if quiet else logging.INFO
+    console.addFilter(lambda record: record.levelno >= threshold)
+    root.addHandler(console)
+    root.setLevel(logging.INFO)
+    for ours in ("ciuav", "collector"):
+        logging.getLogger(ours).setLevel(logging.DEBUG)
+    logging.getLogger("djitellopy").setLevel(logging.WARNING)  # it logs every command and reply
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
-    logging.getLogger("ciuav.mission").setLevel(logging.WARNING if args.quiet else logging.INFO)
-    logging.getLogger("djitellopy").setLevel(logging.WARNING)  # it logs every command and reply
+    _setup_logging(args.quiet)
     signal.signal(signal.SIGTERM, _sigterm)
     opts = CollectOptions(grid=args.grid, drone=args.drone, tello_host=args.tello_host, tello_port=args.tello_port,
                           session=args.session, seed=args.seed, resume=args.resume, out=args.out,
@@ -64,8 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"collect: interrupted: the drone landed and every finished point is saved in {e.run_dir}; "
               f"carry on with `collect --resume {e.run_dir}`", file=sys.stderr)
         return 130
-    print(format_summary(result))
-    print(result.run_dir)
+    print(format_summary(result, rerun=not args.no_rerun))
     return 0 if result.summary["points_left"] == 0 else 1
 
 

@@ -8,7 +8,7 @@
 from __future__ import annotations
 
 import logging
-import sys
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -17,6 +17,7 @@ from collector.flightlog import FlightLog
 from collector.grid import load_grid
 from collector.hardware import load_hardware
 from collector.mission import Mission, MissionSettings, MissionStats
+from collector.progress import LOG_NAME, RunConsole
 from collector.recording import RunWriter
 from collector.rig import Rig, RigOptions
 
@@ -67,19 +68,6 @@ class CollectInterrupted(KeyboardInterrupt):
         self.run_dir = run_dir
 
 
-def _progress_bar(total: int, done: int, enabled: bool):
-    if not enabled:
-        return None, lambda *a: None
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, initial=done, unit="pt", desc="points", file=sys.stderr, dynamic_ncols=True)
-
-    def update(n_done: int, n_total: int) -> None:
-        bar.update(n_done - bar.n)
-
-    return bar, update
-
-
 def collect(opts: CollectOptions) -> CollectResult:
     """Fly the grid (or the rest of it, on resume) and return where the run was saved."""
     if opts.resume is not None:
@@ -97,7 +85,7 @@ def collect(opts: CollectOptions) -> CollectResult:
     hw = load_hardware(opts.hardware)
     hw.check_against(grid)
     rig = Rig(grid, hw, opts.rig_options())
-    flightlog = bar = None
+    flightlog = console = None
     try:
         if writer is None:
             writer = RunWriter.create(opts.out, grid, session=opts.session, seed=opts.seed, drone=opts.drone,
@@ -107,26 +95,33 @@ def collect(opts: CollectOptions) -> CollectResult:
         if rec_id is None:
             writer.update(rerun_recording_id=flightlog.recording_id)
         total, done = len(grid.targets()), len(writer.done_points())
-        bar, progress = _progress_bar(total, done, opts.progress)
+        console = RunConsole(writer.run_dir, total, done, bar=opts.progress)
+        log.debug("collect: run %s, %d of %d points done, drone %s, session %d, seed %d",
+                  writer.run_dir, done, total, opts.drone, opts.session, opts.seed)
         rig.drone.connect()
         mission = Mission(grid, rig.drone, rig.sensors, writer, rig.clock, rig.estimator, flightlog=flightlog,
                           settings=opts.mission, truth=rig.truth, swap_battery=rig.swap_battery,
-                          progress=progress, seed=opts.seed)
+                          progress=console.update, seed=opts.seed)
         stats = mission.run()
         return CollectResult(writer.run_dir, stats, mission.summary())
     except KeyboardInterrupt:
         raise CollectInterrupted(writer.run_dir if writer else None) from None
     finally:
-        if bar is not None:
-            bar.close()
+        if console is not None:
+            console.close()
         if flightlog is not None:
             flightlog.close()
         rig.close()
 
 
-def format_summary(result: CollectResult) -> str:
+def format_summary(result: CollectResult, rerun: bool = True) -> str:
+    """The end-of-run lines for a person; `rerun=False` (--no-rerun) leaves out the replay command."""
     s = result.summary
-    lines = [f"run: {result.run_dir}",
+
+    def cm(key: str) -> str:  # NaN: no ground truth (a real drone)
+        return f"{100 * s[key]:.1f} cm" if math.isfinite(s[key]) else "n/a"
+
+    lines = [f"run: {result.run_dir} (full log: {LOG_NAME})",
              f"points: {s['points_done']} flown this segment, {s['points_total'] - s['points_left']} of "
              f"{s['points_total']} done",
              "frames per sensor: " + ", ".join(f"{k}: {v}" for k, v in s["frames_per_sensor"].items()),
@@ -136,7 +131,8 @@ def format_summary(result: CollectResult) -> str:
              f"flight time: {s['flight_time_s']:.0f} s (capturing {s['capture_time_s']:.0f} s), "
              f"tour: {s['tour_length_m']:.1f} m, {s['tour_cost_s']:.0f} s planned vs lower bound "
              f"{s['tour_lower_bound_s']:.0f} s",
-             f"label error vs truth: x-y median {100 * s['label_error_xy_median_m']:.1f} cm, "
-             f"p95 {100 * s['label_error_xy_p95_m']:.1f} cm; z median {100 * s['label_error_z_median_m']:.1f} cm",
-             f"replay: rerun {result.run_dir}/flight.rrd"]
+             f"label error vs truth: x-y median {cm('label_error_xy_median_m')}, "
+             f"p95 {cm('label_error_xy_p95_m')}; z median {cm('label_error_z_median_m')}"]
+    if rerun:
+        lines.append(f"replay: rerun {result.run_dir}/flight.rrd")
     return "\n".join(lines)

@@ -182,9 +182,10 @@ class Mission:
         old = self.state
         self.stats.transitions.append((t, old.value, new.value, reason))
         text = f"{old.value} -> {new.value}: {reason}"
-        log.info("t=%.1fs %s", t, text)
+        warn = new in (State.ABORT, State.RECOVER)
+        log.log(logging.WARNING if warn else logging.INFO, "t=%.1fs %s", t, text)
         if self.flightlog:
-            self.flightlog.log_event(t, text, level="WARN" if new in (State.ABORT, State.RECOVER) else "INFO")
+            self.flightlog.log_event(t, text, level="WARN" if warn else "INFO")
         self.state, self._t_state = new, t
 
     def _land_safely(self) -> None:
@@ -322,7 +323,10 @@ class Mission:
         if not self._planned:
             self.stats.tour_lower_bound_s = tour.lower_bound_s
         self._planned = True
-        log.info("%s", tour.report())
+        head, *detail = tour.report().splitlines()
+        log.info("%s", head)
+        for line in detail:  # how it was planned, seed by seed: collect.log only
+            log.debug("%s", line)
 
     def _next(self) -> None:
         if not self.remaining:
@@ -339,7 +343,7 @@ class Mission:
         self.waypoints = list(way) if way else self._route((self.pose.x, self.pose.y, self.pose.z), nxt.xyz)
         if self.flightlog:
             self.flightlog.log_targets(self.clock.now(), self.targets, self.writer.done_points(), nxt.point_id)
-        self._transition(State.GOTO, f"point {nxt.point_id} at {nxt.xyz}, {len(self.remaining)} to go")
+        self._transition(State.GOTO, f"point {nxt.point_id} at {_xyz(nxt.xyz)}, {len(self.remaining)} to go")
 
     def _battery_fits(self, target: Target) -> bool:
         """Enough charge to fly there, settle, capture, fly back to the pad and land, above the reserve?
@@ -462,7 +466,8 @@ class Mission:
         if self.progress:
             self.progress(len(self.targets) - len(self.remaining), len(self.targets))
         note = f", sensors {missing} recorded missing" if missing else f", sensors {short} short" if short else ""
-        self._transition(State.NEXT, f"point {target.point_id} saved ({len(frames)} frames{note})")
+        got = ", ".join(f"{sid}: {len(best.get(sid, []))}" for sid in sensor_ids)
+        self._transition(State.NEXT, f"point {target.point_id} saved (frames per sensor, of {expected}: {got}{note})")
 
     def _hold(self, target: Target, track: PoseTrack) -> None:
         """One control step holding at `target` during a capture, its pose added to the capture's track."""
@@ -480,7 +485,7 @@ class Mission:
             self._label_err_z.append(np.abs(labels["pose_z"][ok] - labels["true_z"][ok]))
 
     def _event(self, text: str) -> None:
-        log.info("%s", text)
+        log.warning("%s", text)
         if self.flightlog:
             self.flightlog.log_event(self.clock.now(), text, level="WARN")
 
@@ -564,6 +569,10 @@ class Mission:
             "label_error_xy_median_m": q(exy, 50), "label_error_xy_p95_m": q(exy, 95),
             "label_error_z_median_m": q(ez, 50), "label_error_z_p95_m": q(ez, 95),
         }
+
+
+def _xyz(v: tuple[float, ...]) -> str:
+    return "(" + ", ".join(f"{c:.2f}" for c in v) + ")"
 
 
 def _json_safe(summary: dict) -> dict:

@@ -77,7 +77,8 @@ class Tour:
         return self.cost_s / self.lower_bound_s if self.lower_bound_s > 0 else 1.0
 
     def report(self) -> str:
-        lines = [f"tour: {len(self.legs)} targets from {self.start}, {self.length_m:.1f} m, "
+        start = ", ".join(f"{c:.2f}" for c in self.start)
+        lines = [f"tour: {len(self.legs)} targets from ({start}), {self.length_m:.1f} m, "
                  f"{self.cost_s:.1f} s (flight + settle), lower bound {self.lower_bound_s:.1f} s "
                  f"(MST), ratio {self.ratio:.3f}",
                  f"  planned in {self.plan_s:.2f} s, best seed: {self.seed_method}, "
