@@ -73,6 +73,7 @@ def _setup_logging(quiet: bool) -> None:
     for ours in ("ciuav", "collector"):
         logging.getLogger(ours).setLevel(logging.DEBUG)
     logging.getLogger("djitellopy").setLevel(logging.WARNING)  # it logs every command and reply
+    logging.captureWarnings(True)  # a library's warnings.warn goes above the bar and into collect.log too
 
 
 def main(argv: list[str] | None = None) -> int:

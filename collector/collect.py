@@ -96,7 +96,7 @@ def collect(opts: CollectOptions) -> CollectResult:
             writer.update(rerun_recording_id=flightlog.recording_id)
         total, done = len(grid.targets()), len(writer.done_points())
         console = RunConsole(writer.run_dir, total, done, bar=opts.progress)
-        log.debug("collect: run %s, %d of %d points done, drone %s, session %d, seed %d",
+        log.debug("segment starts in %s: %d of %d points done, drone %s, session %d, seed %d",
                   writer.run_dir, done, total, opts.drone, opts.session, opts.seed)
         rig.drone.connect()
         mission = Mission(grid, rig.drone, rig.sensors, writer, rig.clock, rig.estimator, flightlog=flightlog,

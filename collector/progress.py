@@ -20,6 +20,10 @@ LOG_NAME = "collect.log"
 _FILE_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s"
 
 
+def _on_console(handler: logging.Handler) -> bool:
+    return isinstance(handler, logging.StreamHandler) and handler.stream in (sys.stdout, sys.stderr)
+
+
 class RunConsole:
     """The progress bar of one collect segment and the run's log file; `close()` undoes both."""
 
@@ -37,7 +41,9 @@ class RunConsole:
             # disable=None: no bar when stderr is not a terminal (a pipe or a file gets the log lines only).
             self.bar = tqdm(total=total, initial=done, unit="pt", desc="points", file=sys.stderr,
                             dynamic_ncols=True, disable=None)
-            self._stack.enter_context(logging_redirect_tqdm())
+            if not self.bar.disable and any(_on_console(h) for h in logging.getLogger().handlers):
+                # (without a console handler the redirect would add one: a library caller gets no new output)
+                self._stack.enter_context(logging_redirect_tqdm())
 
     def update(self, n_done: int, n_total: int) -> None:
         if self.bar is not None:

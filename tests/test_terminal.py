@@ -106,3 +106,22 @@ def test_quiet_on_a_terminal_prints_no_bar_and_no_info(tmp_path):
     assert not any("%|" in line or " -> " in line for line in lines), "\n".join(lines)
     assert lines[0].startswith("run: ") and Path(lines[0].split()[1]).is_dir()
     assert "DEBUG" in (Path(lines[0].split()[1]) / "collect.log").read_text()
+
+
+def test_warnings_and_state_changes_go_above_the_bar(tmp_path):
+    # The CLI's logging, a flight with markers hidden and a sensor silent: warnings show, each on a line of its own.
+    script = ("import sys; from collector import cli; from collector.collect import CollectOptions, collect; "
+              "from collector.sim.faults import FaultPlan; cli._setup_logging(quiet=False); "
+              "plan = FaultPlan(hide_markers=[(11.8, 13.5)], silent_sensors={1: [(11.0, 22.0)]}); "
+              "collect(CollectOptions(grid=sys.argv[1], out=sys.argv[2], rerun=False, faults=plan))")
+    code, raw = run_in_terminal([sys.executable, "-c", script, str(QUICK), str(tmp_path)])
+    lines = render(raw)
+    screen = "\n".join(lines)
+    assert code == 0, screen
+    warnings = [line for line in lines if "warning: " in line]
+    assert len(warnings) >= 2 and any("too few frames" in w for w in warnings), screen
+    assert all(w.startswith("warning: ") for w in warnings), screen
+    bars = [line for line in lines if "%|" in line]
+    assert len(bars) == 1 and BAR.match(bars[0]) and lines[-1] == bars[0], screen
+    log = next(tmp_path.iterdir()).joinpath("collect.log").read_text()
+    assert log.count(" WARNING ciuav.mission: ") == len(warnings), log
