@@ -465,7 +465,7 @@ class Mission:
         self.stats.tour_length_m += leg_m
         if self.progress:
             self.progress(len(self.targets) - len(self.remaining), len(self.targets))
-        note = f", sensors {missing} recorded missing" if missing else f", sensors {short} short" if short else ""
+        note = f"; sensors {missing} recorded missing" if missing else f"; sensors {short} short" if short else ""
         got = ", ".join(f"{sid}: {len(best.get(sid, []))}" for sid in sensor_ids)
         self._transition(State.NEXT, f"point {target.point_id} saved (frames per sensor, of {expected}: {got}{note})")
 
@@ -485,7 +485,7 @@ class Mission:
             self._label_err_z.append(np.abs(labels["pose_z"][ok] - labels["true_z"][ok]))
 
     def _event(self, text: str) -> None:
-        log.warning("%s", text)
+        log.warning("t=%.1fs %s", self.clock.now(), text)
         if self.flightlog:
             self.flightlog.log_event(self.clock.now(), text, level="WARN")
 

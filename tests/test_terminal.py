@@ -87,7 +87,7 @@ def test_collect_on_a_terminal_keeps_one_live_bar(tmp_path):
     assert "replay:" not in screen  # --no-rerun: there is no flight.rrd to replay
     assert not re.search(r"\d\.\d{4,}", screen), screen  # no unrounded floats
     saved = [line for line in lines if " saved (" in line]
-    assert len(saved) == 8 and all(re.search(r"frames per sensor, of 100: 1: \d+, 2: \d+, 3: \d+\)", s)
+    assert len(saved) == 8 and all(re.search(r"frames per sensor, of 100: 1: \d+, 2: \d+, 3: \d+[;)]", s)
                                    for s in saved), "\n".join(saved)
     assert "seed " not in screen  # the planner's per-seed lines are for the log file
 
@@ -120,7 +120,7 @@ def test_warnings_and_state_changes_go_above_the_bar(tmp_path):
     assert code == 0, screen
     warnings = [line for line in lines if "warning: " in line]
     assert len(warnings) >= 2 and any("too few frames" in w for w in warnings), screen
-    assert all(w.startswith("warning: ") for w in warnings), screen
+    assert all(re.match(r"warning: t=\d+\.\ds point \d+: ", w) for w in warnings), screen
     bars = [line for line in lines if "%|" in line]
     assert len(bars) == 1 and BAR.match(bars[0]) and lines[-1] == bars[0], screen
     log = next(tmp_path.iterdir()).joinpath("collect.log").read_text()
