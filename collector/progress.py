@@ -5,7 +5,7 @@ The log records of a run go two ways:
   `tqdm.write` while the bar is shown (`tqdm.contrib.logging.logging_redirect_tqdm`), so a line is
   printed above the bar and the bar is drawn again under it instead of being left behind;
 - to `<run>/collect.log` (appended to on resume), every record the loggers let through, with timestamps.
-  The CLI lets everything of `ciuav.*` through (DEBUG): the planner's per-seed lines and the like are in
+  The CLI lets all of ours through (`ciuav.*`, `collector.*`: DEBUG): the planner's per-seed lines and such are in
   the file only.
 """
 
