@@ -16,7 +16,7 @@ from pathlib import Path
 from collector.clock import SimClock, WallClock
 from collector.drone import make_drone
 from collector.drone.base import TELLO
-from collector.flightlog import FlightLog
+from collector.flightlog import FlightLog, replay_command
 from collector.grid import Grid, load_grid
 from collector.hardware import Hardware, load_hardware
 from collector.mission import Mission, MissionSettings, MissionStats
@@ -220,5 +220,5 @@ def format_summary(result: CollectResult) -> str:
              f"{s['tour_lower_bound_s']:.0f} s",
              f"label error vs truth: x-y median {100 * s['label_error_xy_median_m']:.1f} cm, "
              f"p95 {100 * s['label_error_xy_p95_m']:.1f} cm; z median {100 * s['label_error_z_median_m']:.1f} cm",
-             f"replay: rerun {result.run_dir}/flight.rrd"]
+             *([f"replay: {cmd}"] if (cmd := replay_command(result.run_dir)) else [])]
     return "\n".join(lines)

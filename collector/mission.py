@@ -144,7 +144,8 @@ class Mission:
         done = self.writer.done_points()
         self.remaining = [t for t in self.targets if t.point_id not in done]
         if self.flightlog:
-            self.flightlog.log_setup(self.grid, self.targets, done)
+            self.flightlog.log_setup(self.grid, self.targets, done, profile=self.drone.profile,
+                                     start=self.truth(self.clock.now()) if self.truth else None)
         self.writer.set_status("running")
         try:
             while self.state not in (State.DONE, State.ABORT):
@@ -175,7 +176,8 @@ class Mission:
         text = f"{old.value} -> {new.value}: {reason}"
         log.info("t=%.1fs %s", t, text)
         if self.flightlog:
-            self.flightlog.log_event(t, text, level="WARN" if new in (State.ABORT, State.RECOVER) else "INFO")
+            self.flightlog.log_event(t, text, level="WARN" if new in (State.ABORT, State.RECOVER) else "INFO",
+                                     state=new.value)
         self.state, self._t_state = new, t
 
     def _land_safely(self) -> None:
@@ -244,20 +246,16 @@ class Mission:
         fl = self.flightlog
         if not fl:
             return
-        p = self.pose
-        if p.valid:
-            fl.log_pose(t, "estimate", (p.x, p.y, p.z), p.yaw_deg)
-        if self.truth:
-            x, y, z, yaw = self.truth(t)
-            fl.log_pose(t, "true", (x, y, z), yaw)
-        if image is not None:
-            fl.log_camera(t, image)
+        p, nan3 = self.pose, (math.nan,) * 3
         err = self.controller.errors if setpoint is not None else {}
-        fl.log_series(t, {"height": {"tof_m": st.tof_cm / 100 if st.tof_valid else float("nan"),
-                                     "height_m": st.height_cm / 100, "estimate_z_m": p.z},
-                          "battery_pct": {"battery": st.battery},
-                          "pid_error": {k: err.get(k, float("nan")) for k in ("x", "y", "z", "yaw")},
-                          "rc": {"lr": rc.lr, "fb": rc.fb, "ud": rc.ud, "yaw": rc.yaw}})
+        terms = {k: self.controller.pids[k].components for k in ("x", "y")} if setpoint is not None else {}
+        fl.log_step(t, estimate=(p.x, p.y, p.z, p.yaw_deg) if p.valid else None,
+                    truth=self.truth(t) if self.truth else None, setpoint=setpoint, image=image,
+                    attitude=(st.pitch, st.roll),
+                    series={"height": [st.tof_cm / 100 if st.tof_valid else math.nan, st.height_cm / 100],
+                            "pid_error": [err.get(k, math.nan) for k in ("x", "y", "z")],
+                            "pid_terms": [*terms.get("x", nan3), *terms.get("y", nan3)],
+                            "rc": [rc.lr, rc.fb, rc.ud, rc.yaw], "battery": [st.battery]})
 
     def _setpoint(self, xyz) -> tuple[float, float, float, float]:
         return (xyz[0], xyz[1], xyz[2], self.s.yaw_setpoint)
