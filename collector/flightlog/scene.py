@@ -116,7 +116,7 @@ def blueprint(sensor_ids: list[int] | None = None, look_at: tuple[float, float, 
     sensor_ids = sensor_ids or []
     plots = [rrb.TimeSeriesView(origin=f"/{path}", name=title, plot_legend=rrb.PlotLegend(corner="LeftTop"))
              for path, (title, _) in PLOTS.items()]
-    csi = [rrb.TensorView(origin=f"/csi/sensor_{s}", name=f"CSI sensor {s}, last capture: |H| per subcarrier (up) x frame",
+    csi = [rrb.TensorView(origin=f"/csi/sensor_{s}", name=f"CSI sensor {s}, last capture: |H|, subcarrier x frame",
                           scalar_mapping=rrb.TensorScalarMapping(colormap="Viridis"),
                           slice_selection=rrb.TensorSliceSelection(width=0, height=1), view_fit="Fill")
            for s in sensor_ids]
