@@ -1,7 +1,8 @@
 # The commands people type. `make collect` and `make test` each do all set-up on a fresh machine.
 PY      := .venv/bin/python
 GRID    ?= grids/5x5.yaml
-RUN     ?= $(lastword $(sort $(wildcard recordings/*/)))
+RUN     ?=
+RECORDINGS ?= recordings
 REPORT  ?= reports/latest
 
 .PHONY: setup test lint bench collect quick replay evaluate demo clean
@@ -32,9 +33,9 @@ collect: setup
 quick: setup
 	.venv/bin/collect --grid grids/quick.yaml
 
+# Every segment (flight.rrd, flight.2.rrd, ...) of RUN, or of the run under RECORDINGS flown last.
 replay: setup
-	@test -n "$(RUN)" || (echo "no run under recordings/: make collect first, or make replay RUN=recordings/<run>"; exit 1)
-	.venv/bin/rerun $(RUN)/flight.rrd
+	@$(PY) -m collector.flightlog.replay $(or $(RUN),$(RECORDINGS))
 
 # Three training sessions and one test session flown in the simulator, then every experiment.
 evaluate: setup

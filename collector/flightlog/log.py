@@ -1,7 +1,7 @@
 """`FlightLog`: the control loop's side of the flight log (rerun-sdk 0.41).
 
-The control thread only appends numbers to column buffers and hands whole batches (every
-`BATCH_S` simulated seconds, `BATCH_WALL_S` wall seconds, and at each capture) to the writer thread,
+The control thread only appends numbers to column buffers and hands whole batches (at each capture,
+and at least every `BATCH_S` simulated or `BATCH_WALL_S` wall seconds) to the writer thread,
 which sends them with `rr.send_columns` and does everything slow there: JPEG, marker outlines,
 camera footprint, trails. See `writer.py` for what happens when the SDK or the disk fails.
 
@@ -52,7 +52,7 @@ def previous_end_s(run_dir: Path, before: Path) -> float:
 class FlightLog:
     """Writes one flight segment; `viewer=True` also streams it to a spawned viewer."""
 
-    BATCH_S = 5.0  # simulated seconds of samples per send_columns batch
+    BATCH_S = 30.0  # simulated seconds of samples per send_columns batch (and one batch per capture)
     BATCH_WALL_S = 0.5  # ... or this much wall time, so a live viewer lags little in real time
     SAMPLE_PERIOD_S = 0.25  # poses and plots
     CAMERA_PERIOD_S = 2.0
@@ -60,7 +60,7 @@ class FlightLog:
     TRAIL_PERIOD_S = 5.0
 
     def __init__(self, run_dir: Path, recording_id: str | None = None, viewer: bool = False, enabled: bool = True,
-                 *, queue_size: int = 64, watchdog_s: float = 10.0):
+                 *, queue_size: int = 128, watchdog_s: float = 10.0):
         self.path = next_rrd_path(run_dir)
         self.segment = len(segments(run_dir)) + 1
         self.recording_id = recording_id or str(uuid.uuid4())
@@ -258,7 +258,6 @@ class FlightLog:
         """A state-machine event; `state` (the state entered) also goes to the state timeline."""
         if not self.enabled:
             return
-        self._flush_batch(t)  # the samples leading up to it go out first
         self._submit(self._write_event, t, text, level, state)
 
     def log_capture(self, t: float, point_id: int, amplitudes: dict[int, np.ndarray]) -> None:
@@ -268,6 +267,7 @@ class FlightLog:
         self._done.add(point_id)  # green now, not left "current" after the last point
         self._submit(self._write_targets, t, self._targets, set(self._done), None)
         self._submit(self._write_capture, t, amplitudes)
+        self._flush_batch(t)  # one batch per captured point, at most BATCH_S long
         self.log_event(t, f"captured point {point_id}: " + ", ".join(
             f"sensor {s}: {len(a)} frames" for s, a in sorted(amplitudes.items())))
 
