@@ -203,6 +203,11 @@ def collect(opts: CollectOptions) -> CollectResult:
             bar.close()
         if flightlog is not None:
             flightlog.close()
+            if writer is not None and (report := flightlog.report()):
+                try:
+                    writer.update(flight_log={**writer.meta.get("flight_log", {}), **report})
+                except Exception:  # the disk may be full: the log already said why the flight log stopped
+                    log.exception("could not record the flight log's failure in meta.json")
         rig.close()
 
 

@@ -11,6 +11,7 @@ previous segment ended (plus a gap), so all segments open as one recording on on
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -30,6 +31,22 @@ from collector.grid import Grid, Target
 log = logging.getLogger("ciuav.flightlog")
 SEGMENT_GAP_S = 10.0  # between one segment's last sample and the next segment's first, on the timeline
 _NAN = float("nan")
+
+
+def _never_raises(method):
+    """A bug or bad value in the flight log must not end a flight: the log stops, the flight goes on."""
+
+    @functools.wraps(method)
+    def guarded(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except Exception as e:  # noqa: BLE001
+            if self._writer is not None:
+                self._writer.stop(f"{method.__name__}: {type(e).__name__}: {e}")
+            self.enabled = False
+            return None
+
+    return guarded
 
 
 def previous_end_s(run_dir: Path, before: Path) -> float:
@@ -58,9 +75,11 @@ class FlightLog:
     CAMERA_PERIOD_S = 2.0
     TRAIL_LEN = 300
     TRAIL_PERIOD_S = 5.0
+    WATCHDOG_S = 10.0  # the writer stuck in the SDK this long: stop logging
+    CLOSE_TIMEOUT_S = 10.0  # the most the end of a flight waits for the log
 
     def __init__(self, run_dir: Path, recording_id: str | None = None, viewer: bool = False, enabled: bool = True,
-                 *, queue_size: int = 128, watchdog_s: float = 10.0):
+                 *, queue_size: int = 128):
         self.path = next_rrd_path(run_dir)
         self.segment = len(segments(run_dir)) + 1
         self.recording_id = recording_id or str(uuid.uuid4())
@@ -80,7 +99,7 @@ class FlightLog:
         self._camera_offset = (0.0, 0.0, 0.0)
         if enabled:
             self._writer = LogWriter(lambda timeout: self.rec.flush(timeout_sec=timeout), finish=self.rec.disconnect,
-                                     path=self.path, maxsize=queue_size, watchdog_s=watchdog_s)
+                                     path=self.path, maxsize=queue_size, watchdog_s=self.WATCHDOG_S)
             self._writer.submit(self._open_sinks, viewer)
 
     # -- health --------------------------------------------------------------------------------
@@ -201,6 +220,7 @@ class FlightLog:
             self._submit(self._write_batch, cols)
         self._batch_t0, self._batch_wall = t, time.monotonic()
 
+    @_never_raises
     def log_setup(self, grid: Grid, targets: list[Target], done: set[int], *, profile=None,
                   start: tuple[float, float, float, float] | None = None) -> None:
         """The static scene; `profile` (the drone's) for the camera footprint; `start`: the true pose
@@ -219,12 +239,14 @@ class FlightLog:
             self._add("room/drone/true", 0.0, list(start))
             self._flush_batch()
 
+    @_never_raises
     def log_targets(self, t: float, targets: list[Target], done: set[int], current: int | None = None) -> None:
         if not self.enabled:
             return
         self._targets, self._done = list(targets), set(done)
         self._submit(self._write_targets, t, self._targets, set(self._done), current)
 
+    @_never_raises
     def log_step(self, t: float, *, estimate: tuple | None, truth: tuple | None,
                  setpoint: tuple | None, image: np.ndarray | None, attitude: tuple[float, float],
                  series: dict[str, list[float]]) -> None:
@@ -254,12 +276,14 @@ class FlightLog:
         if t - self._batch_t0 >= self.BATCH_S or time.monotonic() - self._batch_wall >= self.BATCH_WALL_S:
             self._flush_batch(t)
 
+    @_never_raises
     def log_event(self, t: float, text: str, level: str = "INFO", state: str | None = None) -> None:
         """A state-machine event; `state` (the state entered) also goes to the state timeline."""
         if not self.enabled:
             return
         self._submit(self._write_event, t, text, level, state)
 
+    @_never_raises
     def log_capture(self, t: float, point_id: int, amplitudes: dict[int, np.ndarray]) -> None:
         """Per sensor, CSI amplitude of every frame of the capture (frame x subcarrier)."""
         if not self.enabled:
@@ -271,12 +295,18 @@ class FlightLog:
         self.log_event(t, f"captured point {point_id}: " + ", ".join(
             f"sensor {s}: {len(a)} frames" for s, a in sorted(amplitudes.items())))
 
-    def close(self, timeout_s: float = 10.0) -> None:
+    def close(self, timeout_s: float | None = None) -> None:
         """Write what is left and close the file, waiting at most `timeout_s`; never raises."""
         if self._writer is None:
             return
         self._flush_batch()
-        ok = self._writer.close(timeout_s)
+        ok = self._writer.close(self.CLOSE_TIMEOUT_S if timeout_s is None else timeout_s)
         if self.dropped or not ok:
             log.warning("flight log %s: %d telemetry batches dropped%s", self.path, self.dropped,
                         f"; stopped: {self.error}" if self.error else "")
+
+    def report(self) -> dict | None:
+        """For meta.json when something went wrong: {segment: {dropped_batches, stopped}}, else None."""
+        if not (self.dropped or self.error):
+            return None
+        return {str(self.segment): {"file": self.path.name, "dropped_batches": self.dropped, "stopped": self.error}}

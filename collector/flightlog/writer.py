@@ -53,7 +53,7 @@ class LogWriter:
         if self.error is None:
             busy = self._busy_since
             if busy is not None and time.monotonic() - busy > self.watchdog_s:
-                self._stop(f"the writer has been stuck in the Rerun SDK for over {self.watchdog_s:.0f} s "
+                self.stop(f"the writer has been stuck in the Rerun SDK for over {self.watchdog_s:.0f} s "
                            "(a sink blocked on a full or lost disk?)")
         if self.error is not None:
             self.dropped += 1
@@ -83,7 +83,7 @@ class LogWriter:
                     self._flush(self.flush_timeout_s)
                     self._last_flush = time.monotonic()
             except Exception as e:  # noqa: BLE001 - any failure of the log must not reach the flight
-                self._stop(self._describe(e))
+                self.stop(self._describe(e))
             finally:
                 self._busy_since = None
 
@@ -102,12 +102,13 @@ class LogWriter:
                 return f"disk full ({free} bytes free under {self.path.parent}, ENOSPC): {text}"
         return text
 
-    def _stop(self, reason: str) -> None:
+    def stop(self, reason: str) -> None:
+        """Stop logging for good (first reason wins); the flight is not affected."""
         with self._lock:
             if self.error is not None:
                 return
             self.error = reason
-        log.warning("flight log stopped, flying and capturing go on: %s", reason)
+        log.warning("flight log stopped (the flight is not affected): %s", reason)
 
     def _close_sinks(self) -> None:
         self._busy_since = time.monotonic()
@@ -115,12 +116,12 @@ class LogWriter:
             if self._flush is not None and self.error is None:
                 self._flush(self.flush_timeout_s)
         except Exception as e:  # noqa: BLE001
-            self._stop(self._describe(e))
+            self.stop(self._describe(e))
         try:
             if self._finish is not None:
                 self._finish()
         except Exception as e:  # noqa: BLE001
-            self._stop(self._describe(e))
+            self.stop(self._describe(e))
         self._busy_since = None
 
     def close(self, timeout_s: float = 10.0) -> bool:
@@ -135,6 +136,6 @@ class LogWriter:
                 continue
         self._thread.join(max(0.0, deadline - time.monotonic()))
         if self._thread.is_alive():
-            self._stop(f"the writer did not finish within {timeout_s:.0f} s at the end of the flight")
+            self.stop(f"the writer did not finish within {timeout_s:.0f} s at the end of the flight")
             return False
         return self.error is None
