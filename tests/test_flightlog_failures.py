@@ -89,7 +89,7 @@ def test_a_disk_that_fills_mid_flight_stops_the_log_and_says_disk_full(tmp_path)
     try:
         fl = FlightLog(mnt)
         rng = np.random.default_rng(0)
-        for k in range(40):  # noisy images do not compress: the 256 KB fill within a few of them
+        for _ in range(40):  # noisy images do not compress: the 256 KB fill within a few of them
             _steps(fl, 25, image=rng.integers(0, 255, (240, 320), dtype=np.uint8))
             fl._last.pop("camera", None)
             time.sleep(0.02)
