@@ -35,7 +35,7 @@ quick: setup
 
 # Every segment (flight.rrd, flight.2.rrd, ...) of RUN, or of the run under RECORDINGS flown last.
 replay: setup
-	@$(PY) -m collector.flightlog.replay $(or $(RUN),$(RECORDINGS))
+	@$(PY) -m collector.flightlog $(or $(RUN),$(RECORDINGS))
 
 # Three training sessions and one test session flown in the simulator, then every experiment.
 evaluate: setup

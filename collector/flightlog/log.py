@@ -92,6 +92,7 @@ class FlightLog:
         self._batch_wall = time.monotonic()
         self._last: dict[str, float] = {}
         self._estimate: tuple | None = None
+        self._t_last: float | None = None
         self._targets: list[Target] = []
         self._done: set[int] = set()
         self._trail: dict[str, deque] = {"true": deque(maxlen=self.TRAIL_LEN), "estimate": deque(maxlen=self.TRAIL_LEN)}
@@ -254,6 +255,7 @@ class FlightLog:
         (`scene.PLOTS` without "plots/") -> values in the order of that plot's lines."""
         if not self.enabled:
             return
+        self._t_last = t
         if estimate is not None:
             self._estimate = estimate
         if image is not None and self._due("camera", t, self.CAMERA_PERIOD_S):
@@ -299,6 +301,9 @@ class FlightLog:
         """Write what is left and close the file, waiting at most `timeout_s`; never raises."""
         if self._writer is None:
             return
+        if self._t_last is not None:  # a gap, so a resumed segment's plot lines do not join this one's
+            for path, (_, lines) in scene.PLOTS.items():
+                self._add(path, self._t_last + 1e-3, [_NAN] * len(lines))
         self._flush_batch()
         ok = self._writer.close(self.CLOSE_TIMEOUT_S if timeout_s is None else timeout_s)
         if self.dropped or not ok:

@@ -4,7 +4,7 @@ A run flown in one go has `flight.rrd`; each resume adds `flight.2.rrd`, `flight
 recording id and a timeline that goes on where the previous segment ended, so opening all of them
 shows the whole run as one recording.
 
-    python -m collector.flightlog.replay [RUN_DIR | RECORDINGS_DIR] [--print]
+    python -m collector.flightlog [RUN_DIR | RECORDINGS_DIR] [--print]
 """
 
 from __future__ import annotations
