@@ -130,8 +130,11 @@ class FlightLog:
     def _open_sinks(self, viewer: bool) -> None:
         sinks = [rr.FileSink(str(self.path))]
         if viewer:
-            rr.spawn(connect=False)
-            sinks.append(rr.GrpcSink())
+            try:
+                rr.spawn(connect=False)
+                sinks.append(rr.GrpcSink())
+            except Exception as e:  # noqa: BLE001 - no viewer (no display?): the file is still written
+                log.warning("could not start the Rerun viewer (%s): writing %s only", e, self.path)
         self.rec.set_sinks(*sinks)
         self.rec.send_property("ciuav", rr.AnyValues(rerun_sdk=rr.__version__, segment=self.segment,
                                                      timeline_offset_s=self.offset))
