@@ -81,7 +81,7 @@ class FlightLog:
     def __init__(self, run_dir: Path, recording_id: str | None = None, viewer: bool = False, enabled: bool = True,
                  *, queue_size: int = 128):
         self.path = next_rrd_path(run_dir)
-        self.segment = len(segments(run_dir)) + 1
+        self.segment = int(self.path.name.split(".")[1]) if self.path.name != "flight.rrd" else 1
         self.recording_id = recording_id or str(uuid.uuid4())
         self.enabled = enabled
         self.offset = previous_end_s(run_dir, self.path) if enabled and self.segment > 1 else 0.0
