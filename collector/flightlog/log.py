@@ -70,7 +70,7 @@ class FlightLog:
     """Writes one flight segment; `viewer=True` also streams it to a spawned viewer."""
 
     BATCH_S = 30.0  # simulated seconds of samples per send_columns batch (and one batch per capture)
-    BATCH_WALL_S = 0.5  # ... or this much wall time, so a live viewer lags little in real time
+    BATCH_WALL_S = 2.0  # ... or this much wall time, so a live viewer lags little in real time
     SAMPLE_PERIOD_S = 0.25  # poses and plots
     CAMERA_PERIOD_S = 2.0
     TRAIL_LEN = 300
@@ -206,7 +206,7 @@ class FlightLog:
         for sid, amp in amplitudes.items():
             if amp.size:
                 lo, hi = (float(v) for v in np.nanpercentile(amp, [2, 98]))  # an outlier must not wash it out
-                self.rec.log(f"csi/sensor_{sid}", rr.Tensor(amp.astype(np.float32), dim_names=("frame", "subcarrier"),
+                self.rec.log(f"csi/sensor_{sid}", rr.Tensor(amp.astype(np.float16), dim_names=("frame", "subcarrier"),
                                                             value_range=(lo, max(hi, lo + 1e-6))))
 
     # -- control-thread side: cheap, never blocks ----------------------------------------------
