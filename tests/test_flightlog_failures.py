@@ -8,6 +8,7 @@ import logging
 import os
 import shutil
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -145,6 +146,31 @@ def test_mission_flies_on_and_ends_when_the_flight_log_sink_hangs(tmp_path, monk
     meta = json.loads((result.run_dir / "meta.json").read_text())
     assert "stuck" in meta["flight_log"]["1"]["stopped"] and meta["flight_log"]["1"]["dropped_batches"] > 0
     assert wall < 120  # it ended: a hang here is the failure
+
+
+def test_a_mission_with_a_hanging_sink_exits(tmp_path):
+    """The whole CLI process ends (Rerun's exit hook must not wait on the stuck sink either)."""
+    code = f"""
+import sys, threading
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from collector.flightlog import FlightLog
+FlightLog.WATCHDOG_S, FlightLog.CLOSE_TIMEOUT_S = 0.5, 1.0
+real = FlightLog._write_batch
+calls = [0]
+def write_batch(self, cols):
+    calls[0] += 1
+    if calls[0] > 2:
+        threading.Event().wait()
+    return real(self, cols)
+FlightLog._write_batch = write_batch
+from _missions import fly
+r = fly(__import__("pathlib").Path({str(tmp_path)!r}), rerun=True)
+print("points", r.summary["points_done"])
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180,
+                       env=dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1])))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "points 8" in r.stdout
 
 
 def test_a_bug_in_the_logging_code_does_not_end_the_flight(tmp_path, monkeypatch):

@@ -309,6 +309,8 @@ class FlightLog:
                 self._add(path, self._t_last + 1e-3, [_NAN] * len(lines))
         self._flush_batch()
         ok = self._writer.close(self.CLOSE_TIMEOUT_S if timeout_s is None else timeout_s)
+        if self._writer.stuck:  # Rerun's exit hook flushes every sink: it must not wait on the stuck one
+            rr.unregister_shutdown()
         if self.dropped or not ok:
             log.warning("flight log %s: %d telemetry batches dropped%s", self.path, self.dropped,
                         f"; stopped: {self.error}" if self.error else "")

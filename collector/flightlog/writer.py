@@ -41,12 +41,15 @@ class LogWriter:
         self._busy_since: float | None = None
         self._last_flush = time.monotonic()
         self._lock = threading.Lock()
+        self._closing = False
         self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
         self._thread.start()
 
     @property
-    def stopped(self) -> bool:
-        return self.error is not None
+    def stuck(self) -> bool:
+        """The thread is still inside a call after `close` gave up on it."""
+        return self._thread.is_alive() and self._closing
+
 
     def submit(self, fn: Callable[..., object], *args: object) -> bool:
         """Queue `fn(*args)` for the writer thread; False (and counted) when it was dropped."""
@@ -128,6 +131,7 @@ class LogWriter:
         """Write what is queued, flush and close the sinks on the writer thread; False if logging failed or
         did not finish within `timeout_s` (a stuck sink: the daemon thread is abandoned, not waited for)."""
         deadline = time.monotonic() + timeout_s
+        self._closing = True
         while self._thread.is_alive() and time.monotonic() < deadline:
             try:
                 self._q.put(_STOP, timeout=0.1)
