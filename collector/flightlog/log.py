@@ -31,6 +31,7 @@ from collector.grid import Grid, Target
 log = logging.getLogger("ciuav.flightlog")
 SEGMENT_GAP_S = 10.0  # between one segment's last sample and the next segment's first, on the timeline
 _NAN = float("nan")
+_ABANDONED: list = []  # streams whose sink hung: kept alive, never disconnected from the main thread
 
 
 def _never_raises(method):
@@ -309,8 +310,9 @@ class FlightLog:
                 self._add(path, self._t_last + 1e-3, [_NAN] * len(lines))
         self._flush_batch()
         ok = self._writer.close(self.CLOSE_TIMEOUT_S if timeout_s is None else timeout_s)
-        if self._writer.stuck:  # Rerun's exit hook flushes every sink: it must not wait on the stuck one
+        if self._writer.stuck:  # Rerun's exit hook and a collected stream flush their sinks: not the stuck one
             rr.unregister_shutdown()
+            _ABANDONED.append(self.rec)
         if self.dropped or not ok:
             log.warning("flight log %s: %d telemetry batches dropped%s", self.path, self.dropped,
                         f"; stopped: {self.error}" if self.error else "")
