@@ -5,6 +5,7 @@ resumed segment continues the timeline; `make replay` finds the newest run that 
 import collections
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -181,6 +182,7 @@ def test_make_replay_picks_the_newest_run_with_a_flight_log(tmp_path, capsys):
     assert "no flight log" in capsys.readouterr().err
 
 
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make")
 def test_make_replay_says_so_when_there_is_none(tmp_path):
     r = subprocess.run(["make", "-s", "-o", ".venv/.installed", "replay", "RECORDINGS=" + str(tmp_path),
                         "PY=" + sys.executable],
