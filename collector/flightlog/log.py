@@ -23,7 +23,7 @@ import numpy as np
 import rerun as rr
 
 from collector.flightlog import scene
-from collector.flightlog.replay import next_rrd_path, segments
+from collector.flightlog.replay import next_rrd_path, segment_number, segments
 from collector.flightlog.scene import CURRENT_COLOR, DONE_COLOR, TIMELINE, TODO_COLOR
 from collector.flightlog.writer import LogWriter
 from collector.grid import Grid, Target
@@ -82,7 +82,7 @@ class FlightLog:
     def __init__(self, run_dir: Path, recording_id: str | None = None, viewer: bool = False, enabled: bool = True,
                  *, queue_size: int = 128):
         self.path = next_rrd_path(run_dir)
-        self.segment = int(self.path.name.split(".")[1]) if self.path.name != "flight.rrd" else 1
+        self.segment = segment_number(self.path)
         self.recording_id = recording_id or str(uuid.uuid4())
         self.enabled = enabled
         self.offset = previous_end_s(run_dir, self.path) if enabled and self.segment > 1 else 0.0

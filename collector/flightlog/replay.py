@@ -20,13 +20,15 @@ from pathlib import Path
 _SEGMENT = re.compile(r"^flight(?:\.(\d+))?\.rrd$")
 
 
+def segment_number(path: Path) -> int:
+    """1 for flight.rrd, n for flight.n.rrd (and 1 for any other name)."""
+    m = _SEGMENT.match(Path(path).name)
+    return int(m.group(1) or 1) if m else 1
+
+
 def segments(run_dir: Path) -> list[Path]:
     """The flight-log files of a run in flight order (flight.rrd, flight.2.rrd, ..., flight.10.rrd)."""
-    found = []
-    for p in Path(run_dir).glob("flight*.rrd"):
-        m = _SEGMENT.match(p.name)
-        if m:
-            found.append((int(m.group(1) or 1), p))
+    found = [(segment_number(p), p) for p in Path(run_dir).glob("flight*.rrd") if _SEGMENT.match(p.name)]
     return [p for _, p in sorted(found)]
 
 
@@ -34,8 +36,7 @@ def next_rrd_path(run_dir: Path) -> Path:
     existing = segments(run_dir)
     if not existing:
         return Path(run_dir) / "flight.rrd"
-    n = int(_SEGMENT.match(existing[-1].name).group(1) or 1) + 1
-    return Path(run_dir) / f"flight.{n}.rrd"
+    return Path(run_dir) / f"flight.{segment_number(existing[-1]) + 1}.rrd"
 
 
 def replay_command(run_dir: Path) -> str | None:
