@@ -195,15 +195,17 @@ def test_ten_minutes_at_100x_real_time_batched_without_drops(tmp_path):
     """Ten simulated minutes of 10 Hz steps at 100x real time (the mission runs at 20-40x): every
     sample is written, in a few send_columns batches rather than a chunk per sample."""
     fl = FlightLog(tmp_path)
+    wall0 = time.monotonic()
     for t in np.arange(0, 600, 0.1):
         fl.log_step(float(t), estimate=(1.0, 2.0, 1.0, 0.0), truth=(1.0, 2.0, 1.0, 0.0),
                     setpoint=(1.0, 2.0, 1.0, 0.0), image=None, attitude=(0.0, 0.0),
                     series={"rc": [0, 0, 0, 0], "battery": [90.0], "height": [math.nan, 1.0]})
         if round(t * 10) % 10 == 0:
             time.sleep(0.01)
+    wall = time.monotonic() - wall0
     fl.close()
     assert fl.dropped == 0 and fl.error is None
     rrd = read_rrd(fl.path)
     steps_per_sample = math.ceil(fl.SAMPLE_PERIOD_S / 0.1 - 1e-9)
     assert len(times_s(rrd["/plots/rc"])) == pytest.approx(6000 / steps_per_sample, abs=2)
-    assert len(rrd["/plots/rc"]) <= 600 / fl.BATCH_S + 6 / fl.BATCH_WALL_S + 2
+    assert len(rrd["/plots/rc"]) <= 600 / fl.BATCH_S + wall / fl.BATCH_WALL_S + 2

@@ -1,7 +1,7 @@
 """`FlightLog`: the control loop's side of the flight log (rerun-sdk 0.41).
 
-The control thread only appends numbers to column buffers and hands whole batches (at each capture,
-and at least every `BATCH_S` simulated or `BATCH_WALL_S` wall seconds) to the writer thread,
+The control thread only appends numbers to column buffers and hands whole batches (every `BATCH_S`
+simulated or `BATCH_WALL_S` wall seconds, whichever comes first) to the writer thread,
 which sends them with `rr.send_columns` and does everything slow there: JPEG, marker outlines,
 camera footprint, trails. See `writer.py` for what happens when the SDK or the disk fails.
 
@@ -70,14 +70,16 @@ def previous_end_s(run_dir: Path, before: Path) -> float:
 class FlightLog:
     """Writes one flight segment; `viewer=True` also streams it to a spawned viewer."""
 
-    BATCH_S = 30.0  # simulated seconds of samples per send_columns batch (and one batch per capture)
+    BATCH_S = 60.0  # simulated seconds of samples per send_columns batch (each batch: a chunk per entity)
     BATCH_WALL_S = 2.0  # ... or this much wall time, so a live viewer lags little in real time
     SAMPLE_PERIOD_S = 0.25  # poses and plots
     CAMERA_PERIOD_S = 2.0
-    TRAIL_LEN = 300
+    TRAIL_LEN = 120  # points, one per TRAIL_STEP_S: the last two minutes
+    TRAIL_STEP_S = 1.0
     TRAIL_PERIOD_S = 5.0
     WATCHDOG_S = 10.0  # the writer stuck in the SDK this long: stop logging
     CLOSE_TIMEOUT_S = 10.0  # the most the end of a flight waits for the log
+    FLUSH_EVERY_S = 5.0  # wall seconds between flushes: how soon a failed sink is noticed (each flush cuts chunks)
 
     def __init__(self, run_dir: Path, recording_id: str | None = None, viewer: bool = False, enabled: bool = True,
                  *, queue_size: int = 128):
@@ -101,7 +103,8 @@ class FlightLog:
         self._camera_offset = (0.0, 0.0, 0.0)
         if enabled:
             self._writer = LogWriter(lambda timeout: self.rec.flush(timeout_sec=timeout), finish=self.rec.disconnect,
-                                     path=self.path, maxsize=queue_size, watchdog_s=self.WATCHDOG_S)
+                                     path=self.path, maxsize=queue_size, watchdog_s=self.WATCHDOG_S,
+                                     flush_every_s=self.FLUSH_EVERY_S)
             self._writer.submit(self._open_sinks, viewer)
 
     # -- health --------------------------------------------------------------------------------
@@ -158,7 +161,9 @@ class FlightLog:
                 self.rec.send_columns(path, indexes=times, columns=rr.Transform3D.columns(
                     translation=a[:, :3], quaternion=scene.quaternion_xyzw(a[:, 3])))
                 name = path.rsplit("/", 1)[1]
-                self._trail[name].extend(a[:, :3])
+                for t, xyz in zip(ts, a[:, :3], strict=True):  # the whole trail is re-logged: keep it short
+                    if self._due(f"trail_point/{name}", t, self.TRAIL_STEP_S):
+                        self._trail[name].append(xyz)
                 if len(self._trail[name]) > 1 and self._due(f"trail/{name}", ts[-1], self.TRAIL_PERIOD_S):
                     self._at(ts[-1])
                     color = scene.TRUE_COLOR if name == "true" else scene.ESTIMATE_COLOR
@@ -297,7 +302,6 @@ class FlightLog:
         self._done.add(point_id)  # green now, not left "current" after the last point
         self._submit(self._write_targets, t, self._targets, set(self._done), None)
         self._submit(self._write_capture, t, amplitudes)
-        self._flush_batch(t)  # one batch per captured point, at most BATCH_S long
         self.log_event(t, f"captured point {point_id}: " + ", ".join(
             f"sensor {s}: {len(a)} frames" for s, a in sorted(amplitudes.items())))
 
