@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from collector.flightlog import FlightLog
+from collector.flightlog import FlightLog, replay_command
 from collector.grid import load_grid
 from collector.hardware import load_hardware
 from collector.mission import Mission, MissionSettings, MissionStats
@@ -111,6 +111,11 @@ def collect(opts: CollectOptions) -> CollectResult:
             console.close()
         if flightlog is not None:
             flightlog.close()
+            if writer is not None and (report := flightlog.report()):
+                try:
+                    writer.update(flight_log={**writer.meta.get("flight_log", {}), **report})
+                except Exception:  # the disk may be full: the log already said why the flight log stopped
+                    log.exception("could not record the flight log's failure in meta.json")
         rig.close()
 
 
@@ -133,6 +138,6 @@ def format_summary(result: CollectResult, rerun: bool = True) -> str:
              f"{s['tour_lower_bound_s']:.0f} s",
              f"label error vs truth: x-y median {cm('label_error_xy_median_m')}, "
              f"p95 {cm('label_error_xy_p95_m')}; z median {cm('label_error_z_median_m')}"]
-    if rerun:
-        lines.append(f"replay: rerun {result.run_dir}/flight.rrd")
+    if rerun and (cmd := replay_command(result.run_dir)):
+        lines.append(f"replay: {cmd}")
     return "\n".join(lines)
