@@ -30,7 +30,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--emulator-speed", type=float, default=1.0,
                    help="with --tello-host 127.0.0.1: simulated seconds per wall second of the built-in emulator")
     p.add_argument("--hardware", type=Path, help="real sensors (and Tello) file, see docs/hardware.example.yaml")
-    p.add_argument("--session", type=int, default=0, help="simulated world session (drift between sessions)")
+    p.add_argument("--session", type=_nonnegative, default=0, help="simulated world session (drift between sessions)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated world and drone")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="carry on a stopped run where it stopped")
     p.add_argument("--out", type=Path, default=Path("recordings"), help="where runs are written (./recordings)")
@@ -41,16 +41,50 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _nonnegative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (got {text[:40]!r})") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (got {value})")
+    return value
+
+
 def _sigterm(*_: object) -> None:
     raise KeyboardInterrupt("SIGTERM")
 
 
+def _interrupted(e: CollectInterrupted) -> str:
+    """What really happened to the drone, in one message."""
+    where = f"every finished point is saved in {e.run_dir}; carry on with `collect --resume {e.run_dir}`" \
+        if e.run_dir else "no run folder was started"
+    if e.landing == "not flown":
+        return f"collect: interrupted ({e.signal}) before take-off: nothing flew; {where}"
+    if e.emergency:
+        return f"collect: EMERGENCY STOP: the motors were cut ({e.landing.split(': ', 1)[-1]}); {where}"
+    if e.landing == "landed":
+        return f"collect: interrupted ({e.signal}): the drone landed; {where}"
+    return f"collect: interrupted ({e.signal}): drone {e.landing}; {where}"
+
+
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as e:  # before collect() took over the signals (start-up): nothing flies yet
+        if isinstance(e, CollectInterrupted):
+            print(_interrupted(e), file=sys.stderr)
+        else:
+            print("collect: interrupted before take-off: nothing flew", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     args = parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
     logging.getLogger("ciuav.mission").setLevel(logging.WARNING if args.quiet else logging.INFO)
     logging.getLogger("djitellopy").setLevel(logging.WARNING)  # it logs every command and reply
-    signal.signal(signal.SIGTERM, _sigterm)
+    signal.signal(signal.SIGTERM, _sigterm)  # until collect() installs its own (collector.interrupts)
     opts = CollectOptions(grid=args.grid, drone=args.drone, tello_host=args.tello_host, tello_port=args.tello_port,
                           session=args.session, seed=args.seed, resume=args.resume, out=args.out,
                           viewer=args.viewer, rerun=not args.no_rerun, hardware=args.hardware,
@@ -61,9 +95,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"collect: error: {e}", file=sys.stderr)
         return 2
     except CollectInterrupted as e:
-        print(f"collect: interrupted: the drone landed and every finished point is saved in {e.run_dir}; "
-              f"carry on with `collect --resume {e.run_dir}`", file=sys.stderr)
+        print(_interrupted(e), file=sys.stderr)
         return 130
+    if result.summary.get("already_complete"):
+        print(f"collect: {result.run_dir} is already complete (every point captured and verified): nothing to fly")
+        return 0
     print(format_summary(result))
     print(result.run_dir)
     return 0 if result.summary["points_left"] == 0 else 1

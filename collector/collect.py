@@ -2,7 +2,9 @@
 
 `collect(CollectOptions(...))` is what the command line and the tests call. The rig
 (`collector.rig.Rig`: clock, drone, sensors, estimator, simulated or real) is torn down in
-`finally`, whatever happened.
+`finally`, whatever happened. Signals are `collector.interrupts.SignalGuard`'s for the whole call: the
+first Ctrl-C / SIGTERM stops (landing and saving, or nothing yet flying during start-up), later ones only
+warn, Ctrl-\\ cuts the motors.
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ from typing import TYPE_CHECKING
 from collector.flightlog import FlightLog
 from collector.grid import load_grid
 from collector.hardware import load_hardware
+from collector.interrupts import EmergencyStopRequested, SignalGuard
 from collector.mission import Mission, MissionSettings, MissionStats
 from collector.recording import RunWriter
 from collector.rig import Rig, RigOptions
+from collector.safety import check_capture_fits
 
 if TYPE_CHECKING:
     from collector.sim.faults import FaultPlan
@@ -60,11 +64,18 @@ class CollectResult:
 
 
 class CollectInterrupted(KeyboardInterrupt):
-    """Ctrl-C (or SIGTERM) during a flight: the drone landed and the run can be resumed."""
+    """Ctrl-C (or SIGTERM) during start-up or a flight, or the emergency key: the run can be resumed.
 
-    def __init__(self, run_dir: Path | None):
-        super().__init__(f"interrupted; resume with: collect --resume {run_dir}")
-        self.run_dir = run_dir
+    `landing` says what happened to the drone: "landed", "not flown" (stopped before take-off), "emergency
+    stop: <why>" (motors cut: requested, or the landing itself failed)."""
+
+    def __init__(self, run_dir: Path | None, landing: str = "not flown", signal: str = "SIGINT"):
+        super().__init__(f"interrupted ({landing}); resume with: collect --resume {run_dir}")
+        self.run_dir, self.landing, self.signal = run_dir, landing, signal
+
+    @property
+    def emergency(self) -> bool:
+        return self.landing.startswith("emergency")
 
 
 def _progress_bar(total: int, done: int, enabled: bool):
@@ -82,13 +93,44 @@ def _progress_bar(total: int, done: int, enabled: bool):
 
 def collect(opts: CollectOptions) -> CollectResult:
     """Fly the grid (or the rest of it, on resume) and return where the run was saved."""
+    guard = SignalGuard()
+    with guard.installed():
+        state: dict = {"writer": None, "mission": None}
+        try:
+            return _collect(opts, state)
+        except (KeyboardInterrupt, EmergencyStopRequested) as e:
+            writer, mission = state["writer"], state["mission"]
+            landing = mission.stats.landing if mission is not None else "not flown"
+            if isinstance(e, EmergencyStopRequested) and not landing.startswith("emergency"):
+                landing = "emergency stop: requested by the user (nothing was flying)"
+            name = guard.names[0] if guard.names else "SIGQUIT" if isinstance(e, EmergencyStopRequested) else "SIGINT"
+            raise CollectInterrupted(writer.run_dir if writer else None, landing, name) from None
+        finally:
+            if state["writer"] is not None:
+                state["writer"].close()
+
+
+def _already_complete(writer: RunWriter, grid) -> CollectResult:
+    """A resume of a run with every point captured (and verified): nothing to fly."""
+    if writer.meta["status"] != "complete":
+        writer.set_status("complete", note="resumed: every point already captured")
+    n = len(grid.targets())
+    summary = {"points_done": 0, "points_total": n, "points_left": 0, "already_complete": True,
+               "landing": "not flown", "emergency_stops": []}
+    return CollectResult(writer.run_dir, MissionStats(), summary)
+
+
+def _collect(opts: CollectOptions, state: dict) -> CollectResult:
     if opts.resume is not None:
-        writer = RunWriter.open(opts.resume)
+        writer = state["writer"] = RunWriter.open(opts.resume)
         grid = writer.grid
         meta = writer.meta
         opts.session, opts.seed = meta["session"], meta["seed"] if meta["seed"] is not None else opts.seed
         for problem in writer.problems:
             log.warning("resume: %s", problem)
+        if writer.is_complete():
+            log.info("resume: %s is complete (every point captured and verified): nothing to fly", writer.run_dir)
+            return _already_complete(writer, grid)
     else:
         if opts.grid is None:
             raise ValueError("collect needs --grid GRID.yaml (or --resume RUN_DIR)")
@@ -99,9 +141,10 @@ def collect(opts: CollectOptions) -> CollectResult:
     rig = Rig(grid, hw, opts.rig_options())
     flightlog = bar = None
     try:
+        check_capture_fits(grid, rig.drone.profile, opts.mission)
         if writer is None:
-            writer = RunWriter.create(opts.out, grid, session=opts.session, seed=opts.seed, drone=opts.drone,
-                                      sensors_meta=rig.sensors_meta)
+            writer = state["writer"] = RunWriter.create(opts.out, grid, session=opts.session, seed=opts.seed,
+                                                        drone=opts.drone, sensors_meta=rig.sensors_meta)
         rec_id = writer.meta.get("rerun_recording_id")
         flightlog = FlightLog(writer.run_dir, recording_id=rec_id, viewer=opts.viewer, enabled=opts.rerun)
         if rec_id is None:
@@ -112,10 +155,9 @@ def collect(opts: CollectOptions) -> CollectResult:
         mission = Mission(grid, rig.drone, rig.sensors, writer, rig.clock, rig.estimator, flightlog=flightlog,
                           settings=opts.mission, truth=rig.truth, swap_battery=rig.swap_battery,
                           progress=progress, seed=opts.seed)
+        state["mission"] = mission
         stats = mission.run()
         return CollectResult(writer.run_dir, stats, mission.summary())
-    except KeyboardInterrupt:
-        raise CollectInterrupted(writer.run_dir if writer else None) from None
     finally:
         if bar is not None:
             bar.close()
@@ -138,5 +180,16 @@ def format_summary(result: CollectResult) -> str:
              f"{s['tour_lower_bound_s']:.0f} s",
              f"label error vs truth: x-y median {100 * s['label_error_xy_median_m']:.1f} cm, "
              f"p95 {100 * s['label_error_xy_p95_m']:.1f} cm; z median {100 * s['label_error_z_median_m']:.1f} cm",
-             f"replay: rerun {result.run_dir}/flight.rrd"]
+             _client_line(s)]
+    if (result.run_dir / "flight.rrd").exists():  # not with --no-rerun
+        lines.append(f"replay: rerun {result.run_dir}/flight.rrd")
     return "\n".join(lines)
+
+
+def _client_line(s: dict) -> str:
+    """The sensor client's counts (per sensor, only the non-zero ones) and what the mission made of them."""
+    per = [f"{sid}: " + (", ".join(f"{k} {v}" for k, v in c.items() if v) or "clean")
+           for sid, c in s.get("client_per_sensor", {}).items()]
+    return (f"sensor client: {'; '.join(per) or '-'}; short sensor-points {s.get('short_sensor_points', 0)}, "
+            f"early DONEs ignored {s.get('early_done', 0)}, "
+            f"datagrams from unknown senders {s.get('unknown_dropped', 0)}")

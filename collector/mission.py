@@ -5,8 +5,9 @@ with its reason (terminal, Rerun text log, `meta.json` events). The mission sees
 through the ports of `collector.ports` (drone, sensors, recorder, flight log, clock), so the simulator
 and the real hardware run exactly this code. It owns its loop: during a capture it polls the sensors
 between its own hold steps. Safety: every rc command passes the `SafetyGuard` (geofence, speed, altitude,
-valid estimate); any unhandled error lands the drone (emergency only if landing fails); Ctrl-C
-lands and saves.
+valid estimate); any unhandled error lands the drone (emergency only if landing itself fails for a reason
+other than the user's interrupt); Ctrl-C lands and saves, and further Ctrl-C never break off the landing:
+cutting the motors is a separate key (Ctrl-\\, `collector.interrupts`).
 """
 
 from __future__ import annotations
@@ -24,9 +25,11 @@ import numpy as np
 from collector.clock import Clock
 from collector.control import PositionController, RcCommand, within_tolerance
 from collector.grid import Grid, Target
+from collector.interrupts import EMERGENCY_KEY, EmergencyStopRequested, stop_hint
 from collector.labels import PoseTrack, label_frames
 from collector.planner import plan_tour, route_leg
 from collector.ports import Drone, Estimator, FlightLogger, Recorder, Sensors
+from collector.recording.capture import frame_problem
 from collector.safety import SafetyGuard
 
 log = logging.getLogger("ciuav.mission")
@@ -76,6 +79,12 @@ class MissionSettings:
     stale_state_s: float = 0.5  # state older than this: hover and count
     stale_abort_s: float = 5.0
     max_battery_swaps: int = 20
+    early_done_hold_s: float = 0.5  # after an early (forged) DONE: hold this long past the last frame's due time
+
+
+# Per sensor, summed over a point's capture attempts into meta.json (the client's SensorStats, then the frames
+# the recorder could not store: a header value that does not fit its column, from a spoofed or broken line).
+CLIENT_COUNTS = ("bad", "duplicates", "reordered", "lost", "start_resends", "out_of_range")
 
 
 @dataclass
@@ -97,6 +106,13 @@ class MissionStats:
     frozen_frames: int = 0  # camera frames identical to the previous one (stalled video), ignored
     transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
     wall_s: float = 0.0
+    landing: str = "not flown"  # how the segment ended for the drone: "landed", "emergency stop: <why>", ...
+    emergency_stops: list[str] = field(default_factory=list)  # why, each time drone.emergency() was called
+    interrupts_while_landing: int = 0  # Ctrl-C that reached the landing (kept landing)
+    short: list[tuple[int, int]] = field(default_factory=list)  # (point_id, sensor_id) under min_sensor_share
+    early_done: int = 0  # captures whose sensors all said DONE before the last frame could be due
+    client: dict[int, dict[str, int]] = field(default_factory=dict)  # sensor id -> summed capture counters
+    unknown_dropped: int = 0  # datagrams from addresses that are no sensor's, during this segment
 
 
 class Mission:
@@ -152,21 +168,26 @@ class Mission:
         }
         done = self.writer.done_points()
         self.remaining = [t for t in self.targets if t.point_id not in done]
-        if self.flightlog:
-            self.flightlog.log_setup(self.grid, self.targets, done)
-        self.writer.set_status("running")
         try:
+            if self.flightlog:
+                self.flightlog.log_setup(self.grid, self.targets, done)
+            self.writer.set_status("running")
             while self.state not in (State.DONE, State.ABORT):
                 handlers[self.state]()
             status = "complete" if not self.remaining else "interrupted"
             self.writer.set_status(status, stats=_json_safe(self.summary()))
-        except KeyboardInterrupt:
-            self._transition(State.RETURN_LAND, "Ctrl-C: landing and saving")
+        except EmergencyStopRequested as e:
+            self._quietly(self._transition, State.ABORT, str(e))
+            self._emergency(f"requested by the user ({EMERGENCY_KEY})")
+            self._quietly(self.writer.set_status, "aborted", error=str(e), stats=_json_safe(self.summary()))
+            raise
+        except KeyboardInterrupt as e:
+            self._quietly(self._transition, State.RETURN_LAND, f"{e or 'Ctrl-C'}: landing and saving")
             self._land_safely()
-            self.writer.set_status("interrupted", stats=_json_safe(self.summary()))
+            self._quietly(self.writer.set_status, "interrupted", stats=_json_safe(self.summary()))
             raise
         except BaseException as e:
-            self._transition(State.ABORT, f"unhandled error: {type(e).__name__}: {e}")
+            self._quietly(self._transition, State.ABORT, f"unhandled error: {type(e).__name__}: {e}")
             self._land_safely()
             try:
                 self.writer.set_status("aborted", error=f"{type(e).__name__}: {e}", stats=_json_safe(self.summary()))
@@ -187,17 +208,53 @@ class Mission:
             self.flightlog.log_event(t, text, level="WARN" if new in (State.ABORT, State.RECOVER) else "INFO")
         self.state, self._t_state = new, t
 
-    def _land_safely(self) -> None:
+    @staticmethod
+    def _quietly(call: Callable, *args, **kwargs) -> None:
+        """Bookkeeping on the way down (a log line, meta.json) must never stand between the drone and the
+        floor: an interrupt or an error here is logged and skipped."""
         try:
-            if self.drone.is_flying:
+            call(*args, **kwargs)
+        except EmergencyStopRequested:
+            raise
+        except BaseException:  # noqa: BLE001 - including KeyboardInterrupt: the landing comes first
+            log.exception("while stopping: %s failed (skipped)", getattr(call, "__name__", call))
+
+    def _land_safely(self) -> None:
+        """Land, whatever it takes. A Ctrl-C (KeyboardInterrupt) that reaches here re-issues the landing: it
+        is never a landing failure. Only a landing that fails by itself (the drone's own error), or the user's
+        deliberate emergency key, cuts the motors."""
+        while True:
+            try:
+                if not self.drone.is_flying:  # on the floor already (or never took off): landing stays as it is
+                    return
                 self.drone.send_rc(0, 0, 0, 0)
                 self.drone.land()
-        except BaseException:
-            log.exception("landing failed: emergency stop")
+                self.stats.landing = "landed"
+                return
+            except EmergencyStopRequested:
+                self._emergency(f"requested by the user ({EMERGENCY_KEY})")
+                return
+            except KeyboardInterrupt:
+                self.stats.interrupts_while_landing += 1
+                log.warning("interrupt while landing: %s", stop_hint())
+            except Exception as e:  # noqa: BLE001 - the drone's own failure to land
+                log.exception("landing failed: emergency stop")
+                self._emergency(f"landing failed ({type(e).__name__}: {e})")
+                return
+
+    def _emergency(self, why: str) -> None:
+        self.stats.emergency_stops.append(why)
+        self.stats.landing = f"emergency stop: {why}"
+        log.error("EMERGENCY STOP, motors cut: %s", why)
+        for _ in range(3):  # an interrupt must not stop the stop itself
             try:
                 self.drone.emergency()
-            except BaseException:
+                return
+            except (KeyboardInterrupt, EmergencyStopRequested):
+                continue
+            except Exception:  # noqa: BLE001
                 log.exception("emergency stop failed")
+                return
 
     # -- one control step ------------------------------------------------------------------------
 
@@ -297,6 +354,7 @@ class Mission:
     def _takeoff(self) -> None:
         self._battery_at_takeoff = (self.clock.now(), self.drone.state().battery)
         self.drone.takeoff()
+        self.stats.landing = "in the air"
         for _ in range(int(3.0 / self.s.dt)):
             self.step(None)
             if self.pose.valid:
@@ -408,13 +466,28 @@ class Mission:
         best: dict[int, list] = {}
         track = PoseTrack()
         timeout = self.s.capture_timeout_factor * expected / cap.rate_hz + 2.0
+        # No sensor can have sent every frame before the last one is due: a DONE from all of them earlier
+        # is forged or stray (a datagram from a sensor's own address), and must not cut the capture short.
+        earliest = 0.9 * (expected - 1) / cap.rate_hz  # (10 %: a sensor's clock may run a little fast)
+        counts: dict[int, dict[str, int]] = {}
+        early = 0
+        unknown0 = getattr(self.sensors, "unknown_dropped", 0)
 
         while True:
             self._capture_id += 1
             t0 = self.clock.now()
             self.sensors.start_capture(f"{target.point_id}-{self._capture_id}", expected, cap.rate_hz)
             try:
-                while not self.sensors.poll() and self.clock.now() - t0 < timeout:
+                noted = False
+                while self.clock.now() - t0 < timeout:
+                    if self.sensors.poll():
+                        if self.clock.now() - t0 >= earliest + (self.s.early_done_hold_s if noted else 0.0):
+                            break
+                        if not noted:
+                            noted, early = True, early + 1
+                            self._event(f"point {target.point_id}: every sensor said DONE "
+                                        f"{self.clock.now() - t0:.1f} s into a {earliest:.1f} s capture; "
+                                        "ignored, holding on")
                     self._hold(target, track)
             except BaseException:  # landing comes next: stop the sensors' streams first (best effort)
                 with contextlib.suppress(Exception):
@@ -423,9 +496,14 @@ class Mission:
             result = self.sensors.stop_capture()
             self.stats.capture_time_s += self.clock.now() - t0
             for sid, frames in result.frames.items():
-                if len(frames) > len(best.get(sid, [])):
-                    best[sid] = frames  # keep each sensor's best attempt
-                self.stats.lost[sid] = self.stats.lost.get(sid, 0) + result.stats[sid].lost
+                good = [f for f in frames if frame_problem(f) is None]
+                c = counts.setdefault(sid, dict.fromkeys(CLIENT_COUNTS, 0))
+                c["out_of_range"] += len(frames) - len(good)
+                for k in CLIENT_COUNTS[:-1]:
+                    c[k] += getattr(result.stats.get(sid), k, 0) or 0
+                if len(good) > len(best.get(sid, [])):
+                    best[sid] = good  # keep each sensor's best attempt
+                self.stats.lost[sid] = self.stats.lost.get(sid, 0) + (getattr(result.stats.get(sid), "lost", 0) or 0)
             short = [sid for sid in sensor_ids if len(best.get(sid, [])) < self.s.min_sensor_share * expected]
             if short and retries < self.s.sensor_retries:
                 retries += 1
@@ -446,10 +524,20 @@ class Mission:
                 continue
             break
         missing = [sid for sid in sensor_ids if len(best.get(sid, [])) < self.s.missing_below_share * expected]
-        self.writer.write_capture(target, frames, labels, missing_sensors=missing, attempt=attempt + 1)
+        unknown = max(0, getattr(self.sensors, "unknown_dropped", 0) - unknown0)
+        info = {"expected_frames": expected, "frames": {str(sid): len(best.get(sid, [])) for sid in sensor_ids},
+                "short_sensors": short, "early_done": early, "unknown_dropped": unknown,
+                "sensors": {str(sid): counts.get(sid, dict.fromkeys(CLIENT_COUNTS, 0)) for sid in sensor_ids}}
+        self.writer.write_capture(target, frames, labels, missing_sensors=missing, attempt=attempt + 1, info=info)
         for sid in sensor_ids:
             self.stats.frames[sid] = self.stats.frames.get(sid, 0) + len(best.get(sid, []))
+            total = self.stats.client.setdefault(sid, dict.fromkeys(CLIENT_COUNTS, 0))
+            for k, v in counts.get(sid, {}).items():
+                total[k] += v
         self.stats.missing += [(target.point_id, sid) for sid in missing]
+        self.stats.short += [(target.point_id, sid) for sid in short]
+        self.stats.early_done += early
+        self.stats.unknown_dropped += unknown
         self._record_label_error(labels)
         if self.flightlog:
             self.flightlog.log_capture(self.clock.now(), target.point_id,
@@ -518,6 +606,7 @@ class Mission:
         if self.drone.is_flying:
             self.drone.send_rc(0, 0, 0, 0)
             self.drone.land()
+            self.stats.landing = "landed"
         if self.remaining:
             if self.stats.battery_swaps >= self.s.max_battery_swaps or self.swap_battery is None:
                 self._transition(State.DONE, f"landed with {len(self.remaining)} points left (no battery swap)")
@@ -560,7 +649,11 @@ class Mission:
             "capture_time_s": round(s.capture_time_s, 1), "tour_length_m": round(s.tour_length_m, 1),
             "tour_cost_s": round(s.tour_cost_s, 1), "tour_lower_bound_s": round(s.tour_lower_bound_s, 1),
             "guard_interventions": s.guard_interventions, "stale_states": s.stale_states,
-            "frozen_frames": s.frozen_frames,
+            "frozen_frames": s.frozen_frames, "short_sensor_points": len(s.short), "early_done": s.early_done,
+            "unknown_dropped": s.unknown_dropped,
+            "client_per_sensor": {str(k): v for k, v in sorted(s.client.items())},
+            "landing": s.landing, "emergency_stops": list(s.emergency_stops),
+            "interrupts_while_landing": s.interrupts_while_landing,
             "label_error_xy_median_m": q(exy, 50), "label_error_xy_p95_m": q(exy, 95),
             "label_error_z_median_m": q(ez, 50), "label_error_z_p95_m": q(ez, 95),
         }

@@ -24,7 +24,7 @@ from typing import Any
 
 from collector.control import RcCommand, pose_tuple
 from collector.frames import body_vector_to_room, room_vector_to_body
-from collector.grid import Box
+from collector.grid import Box, Grid, GridError
 
 
 @dataclass(frozen=True)
@@ -217,3 +217,22 @@ class SafetyGuard:
             self._record("altitude", f"climb rc {ud} at z={z_m:.2f} limited to {vz:+.2f} m/s")
         iud = math.floor(vz / self.v_scale + 1e-9) if vz >= 0 else math.ceil(vz / self.v_scale - 1e-9)
         return RcCommand(0, 0, int(iud), 0)
+
+
+def check_capture_fits(grid: Grid, profile: Any, settings: Any) -> None:
+    """Before take-off: one point (fly to the farthest target and back, settle, capture, land) must fit in a
+    full battery above the reserve, or the mission would swap batteries forever capturing nothing.
+
+    The same estimate as the mission's per-point battery check (`Mission._battery_fits`), at the profile's
+    drain rate; GridError naming the grid's capture settings otherwise."""
+    box = grid.geofence
+    span = math.dist(box.min, box.max)
+    fly_s = 2 * span / (0.6 * profile.max_horizontal_speed)
+    capture_s = grid.capture.frames / grid.capture.rate_hz + 2 * settings.hold_s
+    need_s = fly_s + capture_s + max(grid.heights) / (0.5 * profile.max_vertical_speed) + 5.0
+    usable_s = (100.0 - settings.battery_reserve_pct) / 100.0 * profile.hover_endurance_s
+    if need_s > usable_s:
+        raise GridError(grid.source, "capture", f"one capture takes {capture_s:.0f} s ({grid.capture.frames} frames "
+                        f"at {grid.capture.rate_hz:g} Hz); with the flight there and back a point needs {need_s:.0f} s "
+                        f"of battery, more than a full battery gives above the {settings.battery_reserve_pct:g} % "
+                        f"reserve ({usable_s:.0f} s)")

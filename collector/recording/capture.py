@@ -6,6 +6,7 @@ The columns are documented in docs/recording-format.md.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +85,62 @@ def capture_table(path: Path, t: Target, frames: list[CsiFrame], labels: dict, m
     except (pa.ArrowException, TypeError, ValueError) as e:
         raise RecordingError(path, "frames", f"a field does not fit its column type: {e}") from None
     return pa.Table.from_arrays(arrays, schema=CAPTURE_SCHEMA)
+
+
+_INT_RANGES = {k: (-(2 ** (t.bit_width - 1)), 2 ** (t.bit_width - 1) - 1)
+               for k, t in CAPTURE_COLUMNS.items() if pa.types.is_signed_integer(t)}
+
+
+def frame_problem(f: CsiFrame) -> str | None:
+    """None when every stored header field of `f` fits its column, else "field=value" (shortened).
+
+    A well-formed line can carry a value the chip never produces (rssi 40000, from a spoofed or broken
+    datagram); the mission drops and counts such a frame instead of failing the whole capture's write."""
+    for k in _STORED_FRAME_FIELDS:
+        v = getattr(f, k, None)
+        if k in _INT_RANGES:
+            if v is None and k in ("agc_gain", "fft_gain"):
+                continue
+            lo, hi = _INT_RANGES[k]
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+                return f"{k}={str(v)[:40]}"
+        elif k == "host_time" and not (isinstance(v, (int, float)) and np.isfinite(v)):
+            return f"{k}={str(v)[:40]}"
+        elif k in ("mac", "fmt") and not isinstance(v, str):
+            return f"{k}={str(v)[:40]}"
+    return None
+
+
+def file_sha256(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def verify_capture(path: Path, target: Target, record: dict | None) -> str | None:
+    return load_verified(path, target, record)[0]
+
+
+def load_verified(path: Path, target: Target, record: dict | None) -> tuple[str | None, pa.Table | None]:
+    """(None, table) when the capture file of `target` is whole and its own: the content hash recorded when it was
+    written (`record`, from meta.json; older runs have none), then a full read (every data page decoded,
+    every row of this point at this point's coordinates, as many rows as were written); else (why not, None)."""
+    if not path.exists():
+        return "missing", None
+    problem = capture_file_problem(path)
+    if problem:
+        return problem, None
+    try:
+        if record and record.get("sha256") and not record.get("replacing") and file_sha256(path) != record["sha256"]:
+            return "content differs from the sha256 recorded when it was written (corrupt or replaced)", None
+        table = read_capture(path, target.point_id)
+    except (OSError, RecordingError) as e:
+        return str(e.problem if isinstance(e, RecordingError) else e), None
+    if record and isinstance(record.get("rows"), int) and table.num_rows != record["rows"]:
+        return f"holds {table.num_rows} frames, {record['rows']} were written", None
+    for name, want in (("target_x", target.x), ("target_y", target.y), ("target_z", target.z)):
+        if table.num_rows and pc.any(pc.not_equal(table.column(name), want)).as_py():
+            return f"{name} is not point {target.point_id}'s ({want})", None
+    return None, table
 
 
 def capture_file_problem(path: Path) -> str | None:

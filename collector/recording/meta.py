@@ -6,6 +6,7 @@ The format is documented in docs/recording-format.md.
 from __future__ import annotations
 
 import errno as errno_codes
+import hashlib
 import json
 import os
 import platform
@@ -25,12 +26,21 @@ META_NAME, CAPTURES, CORRUPT_SUFFIX = "meta.json", "captures", ".corrupt"
 _UNSET = object()
 
 
+def shorten(value: Any, limit: int = 120) -> str:
+    """repr(value), cut to `limit` characters: an error line must stay readable whatever the input held."""
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001 - a value whose repr fails
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 class RecordingError(ValueError):
     """A recording is unreadable or a call was wrong: names the file, the field and the value."""
 
     def __init__(self, source: str | Path, fld: str, problem: str, value: Any = _UNSET):
         self.source, self.field, self.problem, self.value = str(source), fld, problem, value
-        shown = "" if value is _UNSET else f" (got {value!r})"
+        shown = "" if value is _UNSET else f" (got {shorten(value)})"
         super().__init__(f"{source}: {fld + ': ' if fld else ''}{problem}{shown}")
 
 
@@ -42,6 +52,12 @@ class RecordingWriteError(RecordingError):
         name = errno_codes.errorcode.get(err.errno or 0, "")
         super().__init__(source, "", f"write failed{' (' + name + ')' if name else ''}: {err.strerror or err}; "
                                      "previous files left intact")
+
+
+def grid_sha256(grid_dict: dict) -> str:
+    """The content hash of a run's grid as stored in meta.json (canonical JSON)."""
+    text = json.dumps(grid_dict, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def capture_path(run_dir: Path, point_id: int) -> Path:
@@ -130,6 +146,15 @@ def check_meta(meta: Any, source: Path) -> Grid:
         if not key.isdigit() or not isinstance(miss, list) or not all(isinstance(m, int) for m in miss):
             raise RecordingError(source, f"progress.missing_sensors.{key}", "must map point id -> [sensor ids]", miss)
     _need(progress, "recaptures", list, source, "progress")
+    captures = progress.get("captures", {})
+    if not isinstance(captures, dict) or not all(isinstance(v, dict) for v in captures.values()):
+        raise RecordingError(source, "progress.captures", "must map point id -> {sha256, rows, ...}", captures)
+    if "grid_sha256" in meta:
+        want = _need(meta, "grid_sha256", str, source)
+        if grid_sha256(meta["grid"]) != want:
+            raise RecordingError(source, "grid", "differs from the grid this run was started with (its content "
+                                                 "hash is not grid_sha256); captures are filed by that grid's "
+                                                 "point ids, so it cannot change under a run")
     if not isinstance(progress.get("resumes", []), list):
         raise RecordingError(source, "progress.resumes", "must be a list", progress["resumes"])
     csi = _need(meta, "csi", dict, source)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -14,8 +15,10 @@ import pyarrow.compute as pc
 from collector.csi.frame import N_LLTF
 from collector.csi.layout import decode_lltf
 from collector.grid import Grid
-from collector.recording.capture import CAPTURE_SCHEMA, read_capture
+from collector.recording.capture import CAPTURE_SCHEMA, load_verified
 from collector.recording.meta import CAPTURES, ORDER_POS_FIRST, RecordingError, capture_path, read_meta
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -63,6 +66,7 @@ class Run:
     meta: dict
     grid: Grid
     frames: Frames
+    problems: list[str] = field(default_factory=list)  # captures listed as done but left out, and why
 
 
 def _to_frames(table: pa.Table, reversed_order: bool, run: int, source: Path) -> Frames:
@@ -100,20 +104,36 @@ def _to_frames(table: pa.Table, reversed_order: bool, run: int, source: Path) ->
     )
 
 
-def read_run(run_dir: Path, run_index: int = 0) -> Run:
-    """Load the done captures of one run (files present but not listed as done are ignored)."""
+def read_run(run_dir: Path, run_index: int = 0, *, strict: bool = False) -> Run:
+    """Load the done captures of one run (files present but not listed as done are ignored).
+
+    Each capture is checked against what meta.json recorded when it was written (sha256, frame count) and
+    read in full. A bad one is left out, logged and listed in `Run.problems`, and the rest is read;
+    `strict=True` raises RecordingError on the first bad capture instead."""
     run_dir = Path(run_dir)
     meta, grid = read_meta(run_dir)
-    tables = [read_capture(capture_path(run_dir, pid), pid) for pid in sorted(meta["progress"]["done"])]
+    targets = {t.point_id: t for t in grid.targets()}
+    records = meta["progress"].get("captures", {})
+    tables, problems = [], []
+    for pid in sorted(meta["progress"]["done"]):
+        path = capture_path(run_dir, pid)
+        why, table = load_verified(path, targets[pid], records.get(str(pid)))
+        if why is None:
+            tables.append(table)
+            continue
+        if strict:
+            raise RecordingError(path, "", f"listed as done but {why}")
+        problems.append(f"{path}: listed as done but {why}; point {pid} left out")
+        log.warning("%s", problems[-1])
     table = pa.concat_tables(tables) if tables else CAPTURE_SCHEMA.empty_table()
     frames = _to_frames(table, meta["csi"]["subcarrier_order"] == ORDER_POS_FIRST, run_index, run_dir / CAPTURES)
     frames.meta, frames.run_dirs = [meta], [run_dir]
-    return Run(run_dir, meta, grid, frames)
+    return Run(run_dir, meta, grid, frames, problems)
 
 
-def read_runs(dirs: Iterable[Path]) -> Frames:
+def read_runs(dirs: Iterable[Path], *, strict: bool = False) -> Frames:
     """Load many runs into one Frames; `frames.run` indexes `frames.meta` and `frames.run_dirs`."""
-    runs = [read_run(d, i) for i, d in enumerate(dirs)]
+    runs = [read_run(d, i, strict=strict) for i, d in enumerate(dirs)]
     if not runs:
         return _to_frames(CAPTURE_SCHEMA.empty_table(), False, 0, Path("."))
     arrays = {f.name: np.concatenate([getattr(r.frames, f.name) for r in runs])

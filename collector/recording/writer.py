@@ -3,7 +3,9 @@
 Every file is replaced atomically (`collector.atomic`), so a crash, Ctrl-C or kill -9 leaves either the
 old file or the new one, never half of one; at worst a stray temporary file, which `RunWriter.open`
 removes. A capture counts as done only once meta.json lists it, so a crash between the two means that
-point is captured again on resume.
+point is captured again on resume. Each capture's sha256, frame count and per-sensor counters go into
+meta.json (`progress.captures`); a resume verifies every kept capture against them in full. One writer per
+folder at a time (`collector.recording.lock`), and the grid may not change under a run (`grid_sha256`).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import copy
 import json
 import logging
 import os
+import re
 from collections.abc import Iterable
 from datetime import datetime
 from pathlib import Path
@@ -22,7 +25,8 @@ import pyarrow.parquet as pq
 from collector.atomic import atomic_write, leftover_temp_files
 from collector.csi.frame import CsiFrame
 from collector.grid import Grid, Target
-from collector.recording.capture import capture_file_problem, capture_table
+from collector.recording import lock
+from collector.recording.capture import capture_table, file_sha256, verify_capture
 from collector.recording.meta import (
     CAPTURES,
     CORRUPT_SUFFIX,
@@ -35,6 +39,7 @@ from collector.recording.meta import (
     capture_path,
     check_meta,
     check_sensors,
+    grid_sha256,
     new_meta,
     now,
     read_meta,
@@ -62,6 +67,22 @@ class RunWriter:
     def __init__(self, run_dir: Path, meta: dict, grid: Grid, problems: list[str]):
         self.run_dir, self._meta, self.grid, self.problems = Path(run_dir), meta, grid, problems
         self._targets = {t.point_id: t for t in grid.targets()}
+        self._locked = True  # the caller took the folder's lock
+
+    def close(self) -> None:
+        """Release the run folder's lock (also released when the process ends, however it ends)."""
+        if self._locked:
+            self._locked = False
+            lock.release(self.run_dir)
+
+    def __enter__(self) -> RunWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def is_complete(self) -> bool:
+        return set(self._targets) <= self.done_points()
 
     @classmethod
     def create(cls, root: Path, grid: Grid, *, session: int, seed: int | None, drone: str, sensors_meta: list[dict],
@@ -74,40 +95,64 @@ class RunWriter:
             raise RecordingError(root, "subcarrier_order", f"must be one of {ORDERS}", subcarrier_order)
         sensors = check_sensors(sensors_meta, root)
         created = datetime.now().astimezone()
-        name = name or f"{created:%Y-%m-%d_%H%M%S}_{grid.name}_s{session}"
+        # The grid's name goes into a folder name: only plain characters (a newline or a slash never does).
+        plain = re.sub(r"[^A-Za-z0-9._+-]+", "_", grid.name).strip("._")[:64] or "grid"
+        name = name or f"{created:%Y-%m-%d_%H%M%S}_{plain}_s{session}"
         run_dir = safe_run_dir(root, name)
+        if root.exists() and not root.is_dir():
+            raise RecordingError(root, "", "is a file, not a folder to write runs into")
         try:
             root.mkdir(parents=True, exist_ok=True)
             run_dir.mkdir()
             (run_dir / CAPTURES).mkdir()
         except FileExistsError:
-            raise RecordingError(run_dir, "", "run folder already exists (resume it with RunWriter.open)") from None
+            raise RecordingError(run_dir, "", "run folder already exists (carry it on with collect --resume)") \
+                from None
         except OSError as e:
             raise RecordingWriteError(run_dir, e) from e
+        lock.acquire(run_dir)
         meta = new_meta(name, created, grid, session=session, seed=seed, drone=drone, sensors=sensors,
                         subcarrier_order=subcarrier_order, notes=notes)
-        check_meta(meta, run_dir / META_NAME)
-        _write_json(run_dir / META_NAME, meta)
+        meta["grid_sha256"] = grid_sha256(meta["grid"])
+        try:
+            check_meta(meta, run_dir / META_NAME)
+            _write_json(run_dir / META_NAME, meta)
+        except BaseException:
+            lock.release(run_dir)
+            raise
         return cls(run_dir, meta, grid, [])
 
     @classmethod
     def open(cls, run_dir: Path) -> RunWriter:
         """Resume a run: remove crash leftovers, re-queue done points whose file is missing or unreadable."""
         run_dir = Path(run_dir)
-        meta, grid = read_meta(run_dir)
+        read_meta(run_dir)  # a folder that is not a run is refused before anything is written into it
+        lock.acquire(run_dir)
+        try:
+            return cls._open_locked(run_dir)
+        except BaseException:
+            lock.release(run_dir)
+            raise
+
+    @classmethod
+    def _open_locked(cls, run_dir: Path) -> RunWriter:
+        meta, grid = read_meta(run_dir)  # again: another writer may have changed it before we held the lock
         problems = []
         done, path = [], run_dir
+        targets = {t.point_id: t for t in grid.targets()}
+        records = meta["progress"].get("captures", {})
         try:
             for path in [*leftover_temp_files(run_dir), *leftover_temp_files(run_dir / CAPTURES)]:
                 path.unlink(missing_ok=True)
                 log.info("removed leftover temporary file %s", path)
             for pid in meta["progress"]["done"]:
                 path = capture_path(run_dir, pid)
-                why = "missing" if not path.exists() else capture_file_problem(path)
+                why = verify_capture(path, targets[pid], records.get(str(pid)))
                 if why is None:
                     done.append(pid)
                     continue
                 problems.append(f"{path}: listed as done but {why}; point {pid} re-queued")
+                records.pop(str(pid), None)
                 if path.exists():
                     os.replace(path, path.with_name(path.name + CORRUPT_SUFFIX))
         except OSError as e:
@@ -115,6 +160,8 @@ class RunWriter:
         for p in problems:
             log.warning(p)
         meta["progress"]["done"] = done
+        if records:
+            meta["progress"]["captures"] = records
         meta["progress"].setdefault("resumes", []).append({"time": now(), "problems": problems})
         writer = cls(run_dir, meta, grid, problems)
         writer._save(meta)
@@ -154,15 +201,29 @@ class RunWriter:
         self._save(meta)
 
     def write_capture(self, target: Target, frames: list[CsiFrame], labels: dict[str, Any] | None = None,
-                      missing_sensors: Iterable[int] = (), attempt: int = 1) -> Path:
-        """Write (or atomically replace) the capture of one point-height, then mark it done in meta.json."""
+                      missing_sensors: Iterable[int] = (), attempt: int = 1, info: dict | None = None) -> Path:
+        """Write (or atomically replace) the capture of one point-height, then mark it done in meta.json with
+        its sha256, frame count and `info` (the mission's per-sensor counts: frames, short, client counters)."""
         path = capture_path(self.run_dir, target.point_id)
         if self._targets.get(target.point_id) != target:
             raise RecordingError(path, "target", "is not a target of this run's grid", target)
         table = capture_table(path, target, frames, labels or {}, self._meta, attempt)
+        old = self._meta["progress"].get("captures", {}).get(str(target.point_id))
+        if old is not None and target.point_id in self.done_points():
+            # Replacing a done capture: a crash between the file's rename and meta.json's update leaves a new,
+            # whole file under the old hash. Say so first; verification then falls back to the full read.
+            meta = self.meta
+            meta["progress"]["captures"][str(target.point_id)]["replacing"] = True
+            self._save(meta)
         _write(path, lambda f: pq.write_table(table, f, compression="zstd"))
+        try:
+            digest = file_sha256(path)
+        except OSError as e:
+            raise RecordingWriteError(path, e) from e
         meta = self.meta
         prog, pid = meta["progress"], target.point_id
+        prog.setdefault("captures", {})[str(pid)] = {"sha256": digest, "rows": table.num_rows, "attempt": attempt,
+                                                     "time": now(), **(info or {})}
         if pid in prog["done"] or attempt > 1:
             prog["recaptures"].append({"point_id": pid, "attempt": attempt, "time": now()})
         prog["done"] = sorted(set(prog["done"]) | {pid})
