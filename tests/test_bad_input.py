@@ -77,7 +77,8 @@ def test_truncated_capture_is_an_error_to_read_and_recaptured_on_resume(flown, t
     victim = capture_path(run_dir, 5)
     victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 3])
     with pytest.raises(RecordingError, match="point_00005.parquet.*unreadable parquet"):
-        read_run(run_dir)
+        read_run(run_dir, strict=True)
+    assert set(np.unique(read_run(run_dir).frames.point_id)) == set(range(8)) - {5}  # the rest still reads
     result = collect(CollectOptions(resume=run_dir, progress=False, rerun=False))
     assert result.stats.points_done == 1  # only the damaged point flown again
     run = read_run(run_dir)

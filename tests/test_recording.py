@@ -253,7 +253,9 @@ def test_truncated_capture_is_a_clear_error_and_is_requeued_on_resume(tmp_path):
     path = recording.capture_path(w.run_dir, TARGETS[1].point_id)
     path.write_bytes(path.read_bytes()[:-40])
     with pytest.raises(RecordingError, match=r"point_00001\.parquet.*unreadable parquet"):
-        read_run(w.run_dir)
+        read_run(w.run_dir, strict=True)
+    lenient = read_run(w.run_dir)  # the default: the bad capture is reported, the rest is read
+    assert len(lenient.frames) == 12 and len(lenient.problems) == 1 and "point_00001" in lenient.problems[0]
     resumed = RunWriter.open(w.run_dir)
     assert resumed.done_points() == {TARGETS[0].point_id}
     assert len(resumed.problems) == 1 and "point_00001.parquet" in resumed.problems[0]
@@ -287,10 +289,10 @@ def test_broken_json_and_foreign_parquet_give_clear_errors(tmp_path):
     table = pq.read_table(path)
     pq.write_table(table.drop_columns(["rssi"]), path)
     with pytest.raises(RecordingError, match=r"point_00000\.parquet: rssi: column missing"):
-        read_run(w.run_dir)
+        read_run(w.run_dir, strict=True)
     pq.write_table(table.replace_schema_metadata({b"ciuav.recording_schema": b"9"}), path)
     with pytest.raises(RecordingError, match=r"point_00000\.parquet.*recording_schema.*b'9'"):
-        read_run(w.run_dir)
+        read_run(w.run_dir, strict=True)
     (w.run_dir / "meta.json").write_text('{"schema_version": 1,')
     with pytest.raises(RecordingError, match=r"meta\.json.*not valid JSON"):
         read_run(w.run_dir)

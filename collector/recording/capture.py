@@ -117,30 +117,38 @@ def file_sha256(path: Path) -> str:
 
 
 def verify_capture(path: Path, target: Target, record: dict | None) -> str | None:
-    return load_verified(path, target, record)[0]
+    """None when `load_verified` accepts the file, else why not (the error's text without the path)."""
+    try:
+        load_verified(path, target, record)
+    except RecordingError as e:
+        return f"{e.field}: {e.problem}" if e.field else e.problem
+    return None
 
 
-def load_verified(path: Path, target: Target, record: dict | None) -> tuple[str | None, pa.Table | None]:
-    """(None, table) when the capture file of `target` is whole and its own: the content hash recorded when it was
-    written (`record`, from meta.json; older runs have none), then a full read (every data page decoded,
-    every row of this point at this point's coordinates, as many rows as were written); else (why not, None)."""
+def load_verified(path: Path, target: Target, record: dict | None) -> pa.Table:
+    """The table of `target`'s capture file, checked whole and its own, or RecordingError: a full read (every
+    data page decoded, every row of this point), then against `record` (meta.json's note of it when it was
+    written; older runs have none): the content hash, the frame count, and this point's coordinates."""
     if not path.exists():
-        return "missing", None
+        raise RecordingError(path, "", "missing")
     problem = capture_file_problem(path)
     if problem:
-        return problem, None
-    try:
-        if record and record.get("sha256") and not record.get("replacing") and file_sha256(path) != record["sha256"]:
-            return "content differs from the sha256 recorded when it was written (corrupt or replaced)", None
-        table = read_capture(path, target.point_id)
-    except (OSError, RecordingError) as e:
-        return str(e.problem if isinstance(e, RecordingError) else e), None
+        raise RecordingError(path, "", problem)
+    table = read_capture(path, target.point_id)
+    if record and record.get("sha256") and not record.get("replacing"):
+        try:
+            digest = file_sha256(path)
+        except OSError as e:
+            raise RecordingError(path, "", f"unreadable: {e}") from None
+        if digest != record["sha256"]:
+            raise RecordingError(path, "sha256", "content differs from the hash recorded when it was written "
+                                                 "(corrupt or replaced)")
     if record and isinstance(record.get("rows"), int) and table.num_rows != record["rows"]:
-        return f"holds {table.num_rows} frames, {record['rows']} were written", None
+        raise RecordingError(path, "rows", f"holds {table.num_rows} frames, {record['rows']} were written")
     for name, want in (("target_x", target.x), ("target_y", target.y), ("target_z", target.z)):
         if table.num_rows and pc.any(pc.not_equal(table.column(name), want)).as_py():
-            return f"{name} is not point {target.point_id}'s ({want})", None
-    return None, table
+            raise RecordingError(path, name, f"is not point {target.point_id}'s ({want})")
+    return table
 
 
 def capture_file_problem(path: Path) -> str | None:

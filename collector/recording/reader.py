@@ -117,13 +117,13 @@ def read_run(run_dir: Path, run_index: int = 0, *, strict: bool = False) -> Run:
     tables, problems = [], []
     for pid in sorted(meta["progress"]["done"]):
         path = capture_path(run_dir, pid)
-        why, table = load_verified(path, targets[pid], records.get(str(pid)))
-        if why is None:
-            tables.append(table)
+        try:
+            tables.append(load_verified(path, targets[pid], records.get(str(pid))))
             continue
-        if strict:
-            raise RecordingError(path, "", f"listed as done but {why}")
-        problems.append(f"{path}: listed as done but {why}; point {pid} left out")
+        except RecordingError as e:
+            if strict:
+                raise
+            problems.append(f"{e}; point {pid} left out")
         log.warning("%s", problems[-1])
     table = pa.concat_tables(tables) if tables else CAPTURE_SCHEMA.empty_table()
     frames = _to_frames(table, meta["csi"]["subcarrier_order"] == ORDER_POS_FIRST, run_index, run_dir / CAPTURES)
