@@ -4,6 +4,11 @@ A grid file is YAML (see `grids/5x5.yaml`). Loading checks every field and fails
 `GridError` that names the file, the key path and the offending value, so a typo never turns
 into a silent default or a crash mid-flight. All coordinates are in the room frame: metres,
 origin at a floor corner, x and y along the walls, z up.
+
+A grid file cannot exhaust the machine: it is read only up to `MAX_FILE_BYTES`; YAML anchors and aliases
+(the "billion laughs" bomb), nesting deeper than `MAX_DEPTH` and duplicate keys (silently last-wins in
+PyYAML) are refused before anything is built; the number of point-heights is bounded by what the tour
+planner handles (`MAX_TARGETS`); values shown in errors are cut to a readable length.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from collector.yaml_strict import YamlRefused, load_yaml_strict, shorten
+
 SCHEMA_VERSION = 1
 ARUCO_DICTIONARIES = {
     "DICT_4X4_50": 50, "DICT_4X4_100": 100, "DICT_4X4_250": 250, "DICT_4X4_1000": 1000,
@@ -24,6 +31,15 @@ ARUCO_DICTIONARIES = {
     "DICT_ARUCO_ORIGINAL": 1024,
 }
 WIFI_24_CHANNELS = range(1, 14)
+MAX_FILE_BYTES = 1 << 20  # the 605-point paper grid is ~2 KB; 1000 markers are ~60 KB
+MAX_DEPTH = 12  # the deepest real structure is 4 (room.sensors[i].position)
+# The tour planner is quadratic in the targets: 980 point-heights took 48 s and 0.5 GB (2 shared cores);
+# 10^4 ran out of memory at 4.9 GB. The paper grid has 605.
+MAX_TARGETS = 1000
+MAX_CAPTURE_S = 300.0  # frames / rate_hz of one capture; the battery check before take-off is stricter
+MIN_RATE_HZ = 1.0
+MAX_NAME_CHARS = 80
+LIST_LIMITS = {"heights": 50, "room.sensors": 64, "aruco.markers": 1024, "keep_out": 64}
 
 
 class GridError(ValueError):
@@ -31,7 +47,7 @@ class GridError(ValueError):
 
     def __init__(self, source: str, path: str, problem: str, value: Any = None):
         self.source, self.key_path, self.problem, self.value = source, path, problem, value
-        shown = "" if value is None else f" (got {value!r})"
+        shown = "" if value is None else f" (got {shorten(value)})"
         super().__init__(f"{source}: {path or '<top>'}: {problem}{shown}")
 
 
@@ -218,6 +234,8 @@ class _Reader:
             raise self.fail(path, "must be a list", v)
         if len(v) < min_len:
             raise self.fail(path, f"must have at least {min_len} entries", v)
+        if path in LIST_LIMITS and len(v) > LIST_LIMITS[path]:
+            raise self.fail(path, f"must have at most {LIST_LIMITS[path]} entries (has {len(v)})")
         return v
 
 
@@ -235,9 +253,11 @@ def parse_grid(data: Any, source: str = "<memory>") -> Grid:
     r = _Reader(source)
     top = r.mapping(data, "", {"schema", "name", "area", "heights", "capture", "aruco", "geofence", "room"},
                     {"keep_out", "radio"})
-    if top["schema"] != SCHEMA_VERSION:
+    if isinstance(top["schema"], bool) or top["schema"] != SCHEMA_VERSION:
         raise r.fail("schema", f"unsupported schema version (this software reads {SCHEMA_VERSION})", top["schema"])
     name = r.string(top["name"], "name")
+    if len(name) > MAX_NAME_CHARS or not name.isprintable():
+        raise r.fail("name", f"must be at most {MAX_NAME_CHARS} printable characters (no newline or tab)", name)
 
     room_d = r.mapping(top["room"], "room", {"size", "ceiling", "sensors"})
     room_size = r.vector(room_d["size"], "room.size", 2)
@@ -285,9 +305,18 @@ def parse_grid(data: Any, source: str = "<memory>") -> Grid:
         if h in heights[:i]:
             raise r.fail(f"heights[{i}]", "duplicate height", h)
 
+    n_targets = points[0] * points[1] * len(heights)
+    if n_targets > MAX_TARGETS:
+        raise r.fail("area.points", f"{points[0]} x {points[1]} points at {len(heights)} heights make {n_targets} "
+                                    f"point-heights; at most {MAX_TARGETS} per grid (split the area into runs)",
+                     list(points))
+
     cap = r.mapping(top["capture"], "capture", {"frames", "rate_hz"})
     capture = Capture(r.integer(cap["frames"], "capture.frames", 1, 1_000_000),
-                      r.number(cap["rate_hz"], "capture.rate_hz", 0.0, 1000.0, lo_open=True))
+                      r.number(cap["rate_hz"], "capture.rate_hz", MIN_RATE_HZ, 1000.0))
+    if capture.frames / capture.rate_hz > MAX_CAPTURE_S:
+        raise r.fail("capture", f"{capture.frames} frames at {capture.rate_hz:g} Hz take "
+                                f"{capture.frames / capture.rate_hz:.0f} s per point; at most {MAX_CAPTURE_S:.0f} s")
 
     ar = r.mapping(top["aruco"], "aruco", {"dictionary", "marker_size", "markers"})
     dictionary = r.string(ar["dictionary"], "aruco.dictionary")
@@ -339,13 +368,24 @@ def load_grid(path: str | Path) -> Grid:
     """Read and validate a grid YAML file."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise GridError(str(path), "", "file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
+    except OSError as e:
+        raise GridError(str(path), "", f"cannot read: {e}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise GridError(str(path), "", f"larger than {MAX_FILE_BYTES // 1024} KiB: not a grid file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
         raise GridError(str(path), "", f"cannot read: {e}") from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml_strict(text, MAX_DEPTH)
+    except YamlRefused as e:
+        raise GridError(str(path), f"line {e.line}", e.problem) from None
     except yaml.YAMLError as e:
-        raise GridError(str(path), "", f"not valid YAML: {e}") from None
+        raise GridError(str(path), "", f"not valid YAML: {shorten(str(e), 300)}") from None
+    except RecursionError:  # belt and braces: the prescan bounds the depth
+        raise GridError(str(path), "", f"nested deeper than {MAX_DEPTH} levels") from None
     return parse_grid(data, str(path))

@@ -320,15 +320,21 @@ def test_sigkill_while_a_capture_is_written_then_resume(tmp_path, when):
     check_run(run_dir)
 
 
-def test_resume_of_a_finished_run_changes_nothing(tmp_path, fence):
-    """Nothing left to fly: take off, land, status stays complete (a segment with no labelled capture, as on a
-    real drone without simulator truth, used to crash writing NaN label errors into meta.json)."""
+def test_resume_of_a_finished_run_changes_nothing(tmp_path, fence, monkeypatch, capsys):
+    """Nothing left to fly: the resume says the run is complete and does not take off (it used to take off and
+    land again); the captures are verified in full first (a damaged one would be re-queued and flown)."""
+    from collector import cli
+
     first = fly(tmp_path)
     before = {p.name: p.stat().st_mtime_ns for p in (first.run_dir / "captures").iterdir()}
+    takeoffs = []
+    monkeypatch.setattr(SimTello, "takeoff", lambda self: takeoffs.append(1))
     result = collect(CollectOptions(resume=first.run_dir, progress=False, rerun=False))
     meta = json.loads((first.run_dir / "meta.json").read_text())
-    outcome("resume of a complete run", result)
-    assert result.stats.points_done == 0 and meta["status"] == "complete"
-    assert meta["status_info"]["stats"]["label_error_xy_median_m"] is None
+    outcome("resume of a complete run", already_complete=result.summary["already_complete"], takeoffs=len(takeoffs))
+    assert result.summary["already_complete"] and result.stats.points_done == 0 and takeoffs == []
+    assert meta["status"] == "complete" and meta["progress"]["resumes"][-1]["problems"] == []
     assert {p.name: p.stat().st_mtime_ns for p in (first.run_dir / "captures").iterdir()} == before
+    assert cli.main(["--resume", str(first.run_dir), "--quiet"]) == 0 and takeoffs == []
+    assert "already complete" in capsys.readouterr().out
     check_run(first.run_dir)
