@@ -101,6 +101,11 @@ def collect(opts: CollectOptions) -> CollectResult:
         except (KeyboardInterrupt, EmergencyStopRequested) as e:
             writer, mission = state["writer"], state["mission"]
             landing = mission.stats.landing if mission is not None else "not flown"
+            if writer is not None and mission is None:  # stopped during start-up: say so in meta.json
+                try:
+                    writer.set_status("interrupted", note=f"{e or type(e).__name__} during start-up: nothing flew")
+                except Exception:  # noqa: BLE001 - the message below matters more
+                    log.exception("could not record the interruption in meta.json")
             if isinstance(e, EmergencyStopRequested) and not landing.startswith("emergency"):
                 landing = "emergency stop: requested by the user (nothing was flying)"
             name = guard.names[0] if guard.names else "SIGQUIT" if isinstance(e, EmergencyStopRequested) else "SIGINT"

@@ -171,3 +171,31 @@ def test_keyboard_interrupts_inside_land_without_the_guard_keep_landing(tmp_path
     m = mission_box["m"]
     assert raised[0] == 2 and emergencies == [] and m.stats.landing == "landed" and errors[0].landing == "landed"
     assert m.stats.interrupts_while_landing == 1 and m.drone.mode == "landed"  # the second: landing went on
+
+
+@pytest.mark.parametrize("where", ["rig", "connect"])
+def test_a_signal_during_start_up_is_a_clean_stop(tmp_path, small_grid, monkeypatch, capsys, where):
+    """Ctrl-C while the rig is built or the drone connects: no traceback, the message says nothing flew."""
+    import collector.collect as collect_module
+
+    def interrupt(*_a, **_k):
+        os.kill(os.getpid(), signal.SIGINT)
+
+    if where == "rig":
+        real = collect_module.Rig
+
+        def rig(*a, **k):
+            interrupt()
+            return real(*a, **k)
+
+        monkeypatch.setattr(collect_module, "Rig", rig)
+    else:
+        monkeypatch.setattr(SimTello, "connect", interrupt)
+    takeoffs = []
+    monkeypatch.setattr(SimTello, "takeoff", lambda self: takeoffs.append(1))
+    assert cli.main(["--grid", str(small_grid), "--out", str(tmp_path / "runs"), "--quiet", "--no-rerun"]) == 130
+    err = capsys.readouterr().err
+    assert "before take-off: nothing flew" in err and "Traceback" not in err and takeoffs == []
+    runs = list((tmp_path / "runs").iterdir()) if (tmp_path / "runs").exists() else []
+    for run_dir in runs:  # a run folder started before the signal says what happened
+        assert json.loads((run_dir / "meta.json").read_text())["status"] == "interrupted"

@@ -119,7 +119,10 @@ class SensorClient:
                 self._event.notify_all()
 
     def _on_frame(self, sid: int, data: bytes) -> None:
-        frame = parse_line(data, sensor_id=sid, host_time=self.clock.now())
+        try:
+            frame = parse_line(data, sensor_id=sid, host_time=self.clock.now())
+        except Exception:  # noqa: BLE001 - a spoofed line must cost one frame (counted bad), never this thread
+            frame = None
         if self._on_frame_sink is not None:
             self._stream(sid, frame)
             return
