@@ -96,11 +96,15 @@ class RunWriter:
         sensors = check_sensors(sensors_meta, root)
         created = datetime.now().astimezone()
         # The grid's name goes into a folder name: only plain characters (a newline or a slash never does).
-        plain = re.sub(r"[^A-Za-z0-9._+-]+", "_", grid.name).strip("._")[:64] or "grid"
+        plain = re.sub(r"[^A-Za-z0-9_+-]+", "_", grid.name).strip("_")[:64] or "grid"
         name = name or f"{created:%Y-%m-%d_%H%M%S}_{plain}_s{session}"
         run_dir = safe_run_dir(root, name)
         if root.exists() and not root.is_dir():
             raise RecordingError(root, "", "is a file, not a folder to write runs into")
+        meta = new_meta(name, created, grid, session=session, seed=seed, drone=drone, sensors=sensors,
+                        subcarrier_order=subcarrier_order, notes=notes)
+        meta["grid_sha256"] = grid_sha256(meta["grid"])
+        check_meta(meta, run_dir / META_NAME)  # before any folder is made
         try:
             root.mkdir(parents=True, exist_ok=True)
             run_dir.mkdir()
@@ -111,11 +115,7 @@ class RunWriter:
         except OSError as e:
             raise RecordingWriteError(run_dir, e) from e
         lock.acquire(run_dir)
-        meta = new_meta(name, created, grid, session=session, seed=seed, drone=drone, sensors=sensors,
-                        subcarrier_order=subcarrier_order, notes=notes)
-        meta["grid_sha256"] = grid_sha256(meta["grid"])
         try:
-            check_meta(meta, run_dir / META_NAME)
             _write_json(run_dir / META_NAME, meta)
         except BaseException:
             lock.release(run_dir)
