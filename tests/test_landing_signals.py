@@ -199,3 +199,50 @@ def test_a_signal_during_start_up_is_a_clean_stop(tmp_path, small_grid, monkeypa
     runs = list((tmp_path / "runs").iterdir()) if (tmp_path / "runs").exists() else []
     for run_dir in runs:  # a run folder started before the signal says what happened
         assert json.loads((run_dir / "meta.json").read_text())["status"] == "interrupted"
+
+
+def test_a_second_signal_while_a_real_tello_adapter_lands(tmp_path, small_grid, monkeypatch, capsys):
+    """The real-code path: `TelloDrone` (stock djitellopy) against the Tello emulator. The first SIGINT in
+    flight, the second from another thread while djitellopy waits for the reply to `land`: the landing is
+    not broken off and the emulated drone never receives `emergency`."""
+    dt = pytest.importorskip("djitellopy.tello")
+    import gc
+    import logging
+    import time
+
+    from _tello import tello_ports
+
+    from collector.drone.tello import TelloDrone
+    from collector.sim.tello_emulator import h264_available
+
+    if not h264_available():
+        pytest.skip("this PyAV build has no H.264 encoder")
+    emergencies, lands = [], []
+    real_emergency, real_land, real_rc = SimTello.emergency, TelloDrone.land, TelloDrone.send_rc
+    monkeypatch.setattr(SimTello, "emergency", lambda self: (emergencies.append(1), real_emergency(self)))
+    t_first = [None]
+
+    def send_rc(self, *rc):
+        if t_first[0] is None and self.clock.now() > 8.0:
+            t_first[0] = self.clock.now()
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_rc(self, *rc)
+
+    def land(self):
+        lands.append(1)
+        threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+        return real_land(self)
+
+    monkeypatch.setattr(TelloDrone, "send_rc", send_rc)
+    monkeypatch.setattr(TelloDrone, "land", land)
+    with tello_ports(wait_s=30.0):
+        dt.Tello.LOGGER.setLevel(logging.WARNING)
+        dt.drones.pop("127.0.0.1", None)
+        with pytest.raises(CollectInterrupted) as e:
+            collect(CollectOptions(grid=small_grid, drone="tello", tello_host="127.0.0.1", emulator_speed=3.0,
+                                   out=tmp_path, progress=False, rerun=False))
+        time.sleep(0.5)  # the timer's signal has gone out
+        gc.collect()
+        dt.drones.pop("127.0.0.1", None)
+    assert t_first[0] is not None and lands == [1] and emergencies == []
+    assert e.value.landing == "landed" and "landing continues" in capsys.readouterr().err
