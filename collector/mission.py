@@ -208,14 +208,13 @@ class Mission:
             self.flightlog.log_event(t, text, level="WARN" if new in (State.ABORT, State.RECOVER) else "INFO")
         self.state, self._t_state = new, t
 
-    @staticmethod
-    def _quietly(call: Callable, *args, **kwargs) -> None:
+    def _quietly(self, call: Callable, *args, **kwargs) -> None:
         """Bookkeeping on the way down (a log line, meta.json) must never stand between the drone and the
-        floor: an interrupt or an error here is logged and skipped."""
+        floor: an interrupt or an error here is logged and skipped; the emergency key is obeyed at once."""
         try:
             call(*args, **kwargs)
         except EmergencyStopRequested:
-            raise
+            self._emergency(f"requested by the user ({EMERGENCY_KEY})")
         except BaseException:  # noqa: BLE001 - including KeyboardInterrupt: the landing comes first
             log.exception("while stopping: %s failed (skipped)", getattr(call, "__name__", call))
 

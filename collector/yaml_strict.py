@@ -49,7 +49,8 @@ def _prescan(text: str, max_depth: int) -> None:
     for event in yaml.parse(text, Loader=yaml.SafeLoader):
         line = event.start_mark.line + 1
         if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
-            raise YamlRefused(line, "YAML anchors (&) and aliases (*) are not allowed in a grid file")
+            raise YamlRefused(line, "YAML anchors (&) and aliases (*) are not allowed in a grid file (yaml.dump writes "
+                                  "them for objects used twice: dump a deep copy)")
         if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
             depth += 1
             if depth > max_depth:

@@ -1,6 +1,7 @@
 """Bad input wherever a user or the network reaches: grid and hardware files, recordings, checkpoints,
 stray datagrams, run names, and a fuzz test per parser that may only ever raise its documented error."""
 
+import copy
 import json
 import shutil
 import socket
@@ -47,7 +48,7 @@ def _copy(run_dir: Path, tmp_path: Path) -> Path:
 @pytest.mark.parametrize("edit, fragment", [
     (lambda d: d.update(heights=[1.0, 9.0]), "heights"),
     (lambda d: d["capture"].update(frames=-5), "capture.frames"),
-    (lambda d: d["room"]["sensors"].append(dict(d["room"]["sensors"][0])), "duplicate sensor id"),
+    (lambda d: d["room"]["sensors"].append(copy.deepcopy(d["room"]["sensors"][0])), "duplicate sensor id"),
 ], ids=["height-outside-fence", "negative-frames", "duplicate-sensor"])
 def test_cli_refuses_a_bad_grid_naming_file_and_field(tmp_path, capsys, edit, fragment):
     d = yaml.safe_load(QUICK.read_text())
