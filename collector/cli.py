@@ -30,7 +30,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--emulator-speed", type=float, default=1.0,
                    help="with --tello-host 127.0.0.1: simulated seconds per wall second of the built-in emulator")
     p.add_argument("--hardware", type=Path, help="real sensors (and Tello) file, see docs/hardware.example.yaml")
-    p.add_argument("--session", type=int, default=0, help="simulated world session (drift between sessions)")
+    p.add_argument("--session", type=_nonnegative, default=0, help="simulated world session (drift between sessions)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated world and drone")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="carry on a stopped run where it stopped")
     p.add_argument("--out", type=Path, default=Path("recordings"), help="where runs are written (./recordings)")
@@ -39,6 +39,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="simulator: run in real time, not as fast as possible")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
     return p
+
+
+def _nonnegative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (got {text[:40]!r})") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (got {value})")
+    return value
 
 
 def _sigterm(*_: object) -> None:
@@ -56,13 +66,25 @@ class _ConsoleFormat(logging.Formatter):
 _console: logging.Handler | None = None
 
 
+class _Stderr(logging.StreamHandler):
+    """Writes to whatever `sys.stderr` is when a record comes (a test's captured stream may be closed later)."""
+
+    @property
+    def stream(self):  # type: ignore[override]
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value: object) -> None:
+        pass
+
+
 def _setup_logging(quiet: bool) -> None:
     """Console: INFO (WARNING with --quiet); the run's collect.log (collector.progress): our DEBUG too."""
     global _console
     root = logging.getLogger()
     if _console is not None:  # main() called again in one process (tests)
         root.removeHandler(_console)
-    _console = console = logging.StreamHandler(sys.stderr)
+    _console = console = _Stderr()
     console.setFormatter(_ConsoleFormat("%(message)s"))
     # The console's threshold is a filter, not a handler level: logging_redirect_tqdm carries a handler's
     # filters over to the handler it puts in its place while the bar is shown, but not its level.
@@ -76,10 +98,34 @@ def _setup_logging(quiet: bool) -> None:
     logging.captureWarnings(True)  # a library's warnings.warn goes above the bar and into collect.log too
 
 
+def _interrupted(e: CollectInterrupted) -> str:
+    """What really happened to the drone, in one message."""
+    where = f"every finished point is saved in {e.run_dir}; carry on with `collect --resume {e.run_dir}`" \
+        if e.run_dir else "no run folder was started"
+    if e.landing == "not flown":
+        return f"collect: interrupted ({e.signal}) before take-off: nothing flew; {where}"
+    if e.emergency:
+        return f"collect: EMERGENCY STOP: the motors were cut ({e.landing.split(': ', 1)[-1]}); {where}"
+    if e.landing == "landed":
+        return f"collect: interrupted ({e.signal}): the drone landed; {where}"
+    return f"collect: interrupted ({e.signal}): drone {e.landing}; {where}"
+
+
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as e:  # before collect() took over the signals (start-up): nothing flies yet
+        if isinstance(e, CollectInterrupted):
+            print(_interrupted(e), file=sys.stderr)
+        else:
+            print("collect: interrupted before take-off: nothing flew", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     args = parser().parse_args(argv)
     _setup_logging(args.quiet)
-    signal.signal(signal.SIGTERM, _sigterm)
+    signal.signal(signal.SIGTERM, _sigterm)  # until collect() installs its own (collector.interrupts)
     opts = CollectOptions(grid=args.grid, drone=args.drone, tello_host=args.tello_host, tello_port=args.tello_port,
                           session=args.session, seed=args.seed, resume=args.resume, out=args.out,
                           viewer=args.viewer, rerun=not args.no_rerun, hardware=args.hardware,
@@ -90,9 +136,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"collect: error: {e}", file=sys.stderr)
         return 2
     except CollectInterrupted as e:
-        print(f"collect: interrupted: the drone landed and every finished point is saved in {e.run_dir}; "
-              f"carry on with `collect --resume {e.run_dir}`", file=sys.stderr)
+        print(_interrupted(e), file=sys.stderr)
         return 130
+    if result.summary.get("already_complete"):
+        print(f"collect: {result.run_dir} is already complete (every point captured and verified): nothing to fly")
+        return 0
     print(format_summary(result, rerun=not args.no_rerun))
     return 0 if result.summary["points_left"] == 0 else 1
 
