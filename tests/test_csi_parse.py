@@ -14,10 +14,11 @@ from hypothesis import strategies as st
 from collector.csi import layout
 from collector.csi.columns import COLUMNS, STRING_COLUMNS
 from collector.csi.frame import CSI_TOOL, ESP_CSI, ESP_CSI_C6, ESP_RADAR, FORMATS, CsiFrame
+from collector.csi.limits import field_range
+from collector.csi.line import parse_one
 from collector.csi.parse import (
     MAX_LINE_CHARS,
     ParseOptions,
-    _parse_one,
     detect_format,
     format_line,
     header,
@@ -186,12 +187,13 @@ def _same_frame(a: CsiFrame, b: CsiFrame) -> None:
 
 
 @st.composite
-def radar_lines(draw: st.DrawFn) -> str:
-    """A valid esp-radar line: every integer column random (some huge), 104 to 130 int8 values."""
-    ints = st.integers(-(10**20), 10**20) | st.integers(-300, 300)
-    cols = {c: draw(ints) for c in RADAR_INTS}
-    cols["secondary_channel"] = draw(st.integers(0, 2))
-    cols["first_word_invalid"] = draw(st.integers(0, 1))
+def radar_lines(draw: st.DrawFn, bad_column: str | None = None) -> str:
+    """A valid esp-radar line: every integer column random within what the chip prints, 104 to 130 int8 values;
+    `bad_column`: that column just outside its range or far beyond int64."""
+    cols = {c: draw(st.integers(*field_range(c, ESP_RADAR))) for c in RADAR_INTS}
+    if bad_column is not None:
+        lo, hi = field_range(bad_column, ESP_RADAR)
+        cols[bad_column] = draw(st.sampled_from([lo - 1, hi + 1, 10**20, -(10**20), hi + 40000]))
     values = draw(st.lists(st.integers(-128, 127), min_size=104, max_size=130))
     cols |= {"type": "CSI_DATA", "taget": draw(st.sampled_from(["unknown", "x y"])), "mac": "1a:00:00:00:00:01"}
     sep = draw(st.sampled_from([", ", ","]))
@@ -221,15 +223,25 @@ def mutated(draw: st.DrawFn, line: str) -> str:
 @given(radar_lines(), st.booleans(), st.booleans())
 def test_radar_fast_path_matches_general_path(line: str, reversed_order: bool, as_bytes: bool) -> None:
     opts = ParseOptions(reversed_radar=reversed_order)
-    general = _parse_one(line, None, 3, 1.25, opts)
+    general = parse_one(line, None, 3, 1.25, opts)
     fast = parse_radar(line.encode() if as_bytes else line, MAX_LINE_CHARS, 3, 1.25, opts)
     assert isinstance(general, CsiFrame)
-    huge = any(abs(int(v)) >= 10**18 for v in line.partition('"[')[0].split(",")[6:-1])
-    if huge:  # np.fromstring saturates: the fast path must leave these to int()
-        assert fast is None
-    else:
-        _same_frame(fast, general)
+    _same_frame(fast, general)
     _same_frame(parse_line(line, sensor_id=3, host_time=1.25, options=opts), general)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(RADAR_INTS).flatmap(lambda c: st.tuples(st.just(c), radar_lines(c))))
+def test_out_of_range_header_value_drops_the_line_naming_field_and_value(case: tuple[str, str]) -> None:
+    column, line = case
+    value = int(line.split(",")[COLUMNS[ESP_RADAR].index(column)])
+    assert parse_radar(line, MAX_LINE_CHARS, 0, 0.0, ParseOptions()) is None  # saturated or not: not its call
+    result = try_parse_line(line)
+    assert result == "out_of_range" and (result.field, result.value) == (column, value)
+    assert parse_line(line) is None
+    batch, stats = parse_lines([line, line.replace(f",{value},", ",0,", 1) if column == "rssi" else line])
+    assert stats.out_of_range >= 1 and stats.out_of_range_fields[column] >= 1
+    assert f"line 1: {column} = {value}" in stats.first_problem
 
 
 @settings(max_examples=400, deadline=None)
@@ -237,7 +249,7 @@ def test_radar_fast_path_matches_general_path(line: str, reversed_order: bool, a
 def test_radar_fast_path_on_mutated_lines(line: str) -> None:
     """Both reject, or both give the same frame; a rejection keeps the general path's reason."""
     opts = ParseOptions()
-    general = _parse_one(line, None, 0, 0.0, opts)
+    general = parse_one(line, None, 0, 0.0, opts)
     for given_line in (line, line.encode("utf-8", "surrogatepass")):
         fast = parse_radar(given_line, MAX_LINE_CHARS, 0, 0.0, opts)
         if fast is not None:
@@ -262,7 +274,7 @@ def test_radar_fast_path_edge_cases() -> None:
         result = try_parse_line(line)
         assert result == expected if isinstance(expected, str) else result.raw[0] == expected
     assert parse_radar(good.replace('"[', '"[ 007 , ', 1), MAX_LINE_CHARS, 0, 0.0, ParseOptions()).raw[0] == 7
-    assert try_parse_line(good.replace(",-57,", ",99999999999999999999,")).rssi == 99999999999999999999
+    assert try_parse_line(good.replace(",-57,", ",99999999999999999999,")) == "out_of_range"
     assert try_parse_line(good + "\r\n").seq == 7 and try_parse_line(good.encode() + b"\n").seq == 7
     assert try_parse_line(memoryview(good.encode())).seq == 7 and try_parse_line(bytearray(good.encode())).seq == 7
 

@@ -38,6 +38,15 @@ HEADERS: dict[str, str] = {
     "noise_floor,ampdu_cnt,channel,secondary_channel,local_timestamp,ant,sig_len,rx_state,real_time_set,"
     "real_timestamp,len,CSI_DATA",
 }
+# The chip's own names for the esp-radar columns, as esp-radar's console_test prints its header (Espressif's desktop
+# tool writes HEADERS[ESP_RADAR] instead). Same columns, same order: a header only names a format.
+CONSOLE_TEST_HEADER = ("type,sequence,timestamp,taget_seq,taget,mac,rssi,rate,sig_mode,mcs,bandwidth,smoothing,"
+                       "not_sounding,aggregation,stbc,fec_coding,sgi,noise_floor,ampdu_cnt,channel,secondary_channel,"
+                       "local_timestamp,ant,sig_len,rx_state,agc_gain,fft_gain,len,first_word,data")
+KNOWN_HEADERS: dict[str, str] = {h: f for f, h in HEADERS.items()} | {CONSOLE_TEST_HEADER: ESP_RADAR}
+# Espressif's desktop tool replaces esp-radar's log timestamp by the host's wall clock as text
+# ("2025-08-26 09:30:16.322"): that column then gives the frame's host time.
+WALL_CLOCK_COLUMN = "log_timestamp"
 STRING_COLUMNS = {"type", "taget", "mac", "role"}
 FLOAT_COLUMNS = {"real_timestamp"}
 INT_FIELDS = (

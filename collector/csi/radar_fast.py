@@ -3,8 +3,8 @@
 A simulated mission pushes ~900k such datagrams through `parse_line` in the mission's own process, where the
 general parser (per-column dict, one `int()` per value) costs ~50 us each. `parse_radar` gives a CsiFrame equal
 field by field to the general path's, or None for "not sure": a line that is not plain ASCII, has an odd number,
-a value out of range, ... goes to the general path, which alone says what is wrong with it. So bad lines are
-handled exactly as before by construction; tests check that both paths agree on valid and mutated lines.
+a value out of range (`limits.py`), ... goes to the general path, which alone says what is wrong with it. So bad
+lines are handled exactly as before by construction; tests check that both paths agree on valid and mutated lines.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import numpy as np
 from collector.csi import layout
 from collector.csi.columns import COLUMNS, FRAME_COLUMNS, STRING_COLUMNS, ParseOptions
 from collector.csi.frame import ESP_RADAR, N_LLTF, CsiFrame
+from collector.csi.limits import RANGES, bounds
 
 _NAMES = COLUMNS[ESP_RADAR]
 _MAC = _NAMES.index("mac")  # 5: type, seq, log_timestamp, taget_seq, taget, mac; then 23 integer columns
@@ -28,8 +29,12 @@ _EXTRA_TAIL = tuple(c for c in _TAIL if c not in FRAME_COLUMNS)
 _extra_ints = itemgetter(*(_TAIL.index(c) for c in _EXTRA_TAIL))
 assert [c for c in _NAMES[:_MAC] if c not in FRAME_COLUMNS] == ["log_timestamp", "taget_seq", "taget"]
 assert set(_FRAME_TAIL) | {"secondary_channel", "first_word_invalid"} | set(_EXTRA_TAIL) == set(_TAIL)
-_EXACT = 10**18  # np.fromstring saturates an int64 overflow: a header value this large goes to int()
-assert not STRING_COLUMNS & set(_TAIL)
+assert not STRING_COLUMNS & set(_TAIL) and set(_TAIL) <= set(RANGES)
+# One unsigned compare per column: value - low wraps below zero to a huge uint64. np.fromstring saturates an
+# int64 overflow, which lands outside every range too: such lines go to int() in the general path.
+_LOW, _HIGH = bounds(_TAIL, ESP_RADAR)
+_SPAN = (_HIGH - _LOW).astype(np.uint64)
+_U32 = 2**32
 
 
 def _real_first(reversed_order: bool) -> np.ndarray:
@@ -94,16 +99,17 @@ def parse_radar(line: str | bytes | bytearray | memoryview, max_chars: int, sens
     values = numbers[len(_TAIL):]
     if np.minimum.reduce(values) < -128 or np.maximum.reduce(values) > 127:  # (ufuncs: no method wrapper)
         return None
-    ints = numbers[: len(_TAIL)].tolist()
-    if max(ints) >= _EXACT or min(ints) <= -_EXACT:
+    tail_ints = numbers[: len(_TAIL)]
+    if np.greater(np.subtract(tail_ints, _LOW).view(np.uint64), _SPAN).any():
         return None
     try:
         head_ints = int(seq), int(log_timestamp), int(taget_seq)
     except ValueError:
         return None
-    secondary = ints[_SECONDARY]
-    if secondary not in _INVALID:
+    if not (0 <= head_ints[0] < _U32 and 0 <= head_ints[1] < _U32 and 0 <= head_ints[2] < _U32):
         return None
+    ints = tail_ints.tolist()
+    secondary = ints[_SECONDARY]
     raw = values.astype(np.int8)
     csi = raw[_ORDER[opts.reversed_radar]].astype(np.float32).view(np.complex64)
     fwi = bool(ints[_FWI])

@@ -59,6 +59,8 @@ def _format_radar(frame: CsiFrame, seq: int) -> str:
 def format_line(frame: CsiFrame, fmt: str, options: ParseOptions | None = None, seq: int | None = None) -> str:
     """One line of `fmt` (no newline). `seq`: print this sequence number instead of `frame.seq`."""
     check_format(fmt)
+    if seq is None and frame.seq < 0:
+        seq = 0  # no sequence number (an ESP32-CSI-Tool frame): a chip never prints a negative one
     if fmt == ESP_RADAR and frame.fmt == ESP_RADAR and frame.raw.size and frame.extra.keys() <= _RADAR_EXTRA:
         return _format_radar(frame, frame.seq if seq is None else seq)
     return _format_general(frame, fmt, options or ParseOptions(), seq)
