@@ -6,6 +6,7 @@
     localize live --model MODEL_FILE [--duration SECONDS]
     localize import npy --data D.npy --labels L.npy --out RUN_DIR
     localize import esp-csi FILE... --position X,Y,Z [--sensor ID] [--session N] --out RUN_DIR
+    localize import esp-csi --manifest FILES.csv --out RUN_DIR   (columns file,sensor,x,y,z,session: a session)
     localize simulate --grid GRID.yaml --session N --out DIR   (a run straight from the simulated world)
 
 Without --train, the runs under ./recordings/ are used.
@@ -142,15 +143,33 @@ def cmd_import(a: argparse.Namespace) -> int:
 
     if a.source == "npy":
         run = importers.import_npy(a.data, a.labels, a.out, session=a.session)
-    else:
-        try:
-            pos = tuple(float(v) for v in a.position.split(","))
-            if len(pos) != 3:
-                raise ValueError
-        except ValueError:
-            raise SystemExit(f"localize import esp-csi: --position must be X,Y,Z in metres, "
-                             f"got {a.position!r}") from None
-        run = importers.import_esp_csi(a.files, pos, a.out, sensor=a.sensor, session=a.session)
+        print(importers.imported_summary(run))
+        print(run)
+        return 0
+    return _import_esp_csi(a, importers)
+
+
+def _import_esp_csi(a: argparse.Namespace, importers) -> int:
+    usage = "localize import esp-csi: give FILE... with --position, or --manifest FILE.csv"
+    if a.manifest is not None:
+        if a.files or a.position is not None or a.sensor is not None:
+            raise SystemExit(f"{usage} (not both: the manifest names each file's sensor and position)")
+        run = importers.import_session(importers.read_manifest(a.manifest), a.out, rate_hz=a.rate,
+                                       progress=sys.stderr.isatty())
+        summary = importers.imported_summary(run)
+        frames = sum(sum(c.values()) for c in summary.values())
+        print(f"{len(summary)} positions, {frames} frames imported into {run}")
+        return 0
+    if not a.files or a.position is None:
+        raise SystemExit(usage)
+    try:
+        pos = tuple(float(v) for v in a.position.split(","))
+        if len(pos) != 3:
+            raise ValueError
+    except ValueError:
+        raise SystemExit(f"localize import esp-csi: --position must be X,Y,Z in metres, "
+                         f"got {a.position!r}") from None
+    run = importers.import_esp_csi(a.files, pos, a.out, sensor=a.sensor, session=a.session, rate_hz=a.rate)
     print(importers.imported_summary(run))
     print(run)
     return 0
@@ -220,9 +239,12 @@ def parser() -> argparse.ArgumentParser:
     npy.add_argument("--out", type=Path, required=True, help="run folder to create")
     npy.set_defaults(func=cmd_import)
     esp = isub.add_parser("esp-csi", help="esp-csi / esp-radar / ESP32-CSI-Tool logs, one sensor and position per file")
-    esp.add_argument("files", type=Path, nargs="+")
-    esp.add_argument("--position", required=True, help="X,Y,Z of the drone (metres, room frame)")
+    esp.add_argument("files", type=Path, nargs="*")
+    esp.add_argument("--manifest", type=Path, help="CSV with columns file,sensor,x,y,z,session: a whole session")
+    esp.add_argument("--position", help="X,Y,Z of the drone (metres, room frame)")
     esp.add_argument("--sensor", type=int, help="sensor id (default: 1, 2, 3 by file order)")
+    esp.add_argument("--rate", type=float, help="frame rate in Hz for logs without a clock (default: the logs' "
+                                                 "timestamps, else 50)")
     esp.add_argument("--session", type=int, default=0)
     esp.add_argument("--out", type=Path, required=True, help="run folder (created, or added to)")
     esp.set_defaults(func=cmd_import)

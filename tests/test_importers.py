@@ -200,7 +200,7 @@ def test_import_esp_csi_errors(tmp_path):
         import_esp_csi([tmp_path / "nope.csv"], (1, 1, 1), tmp_path / "r")
     junk = tmp_path / "junk.log"
     junk.write_text("hello\nworld\n")
-    with pytest.raises(ImporterError, match="junk.log: no CSI lines"):
+    with pytest.raises(ImporterError, match="junk.log: no usable CSI lines"):
         import_esp_csi([junk], (1, 1, 1), tmp_path / "r")
     import_esp_csi([TOOL], (1, 1, 1), tmp_path / "r", session=0)
     with pytest.raises(ImporterError, match="the run is session 0, not 1"):

@@ -22,7 +22,7 @@ CSI_TOOL = "csi-tool"  # 26 columns, ESP32-CSI-Tool
 FORMATS = (ESP_RADAR, ESP_CSI, ESP_CSI_C6, CSI_TOOL)
 
 
-@dataclass
+@dataclass(slots=True)
 class CsiFrame:
     sensor_id: int  # assigned by the transport from the sender's address (0: unknown)
     seq: int
