@@ -30,6 +30,7 @@ from collector.csi.frame import N_LLTF, CsiFrame
 from collector.csi.parse import ParseStats, parse_stream
 from collector.recording import META_NAME, ORDER_NEG_FIRST, RunWriter, decode_lltf, raw_kind
 from localization.import_grid import (
+    DECIMALS,
     QUANTUM,
     ImporterError,
     pose_labels,
@@ -206,7 +207,7 @@ def _open_or_create(out: Path, keys: list[tuple[int, int, int]], sensors: set[in
                     frames: int, channel: int, source: str) -> RunWriter:
     """The run `out` with a grid holding every position in `keys` (created, opened, or grown and rebuilt once)."""
     recover(out)
-    positions = np.array(keys, dtype=np.float64) * QUANTUM
+    positions = np.round(np.array(keys, dtype=np.float64) * QUANTUM, DECIMALS)
     if not (out / META_NAME).exists():
         grid = synthesize_grid(positions, "imported-esp-csi", sorted({1, 2, 3} | sensors), rate, frames, source,
                                channel)
@@ -274,7 +275,7 @@ def _write_point(writer: RunWriter, target, key: tuple[int, int, int], logs: lis
     frames, pose = ([], np.zeros((0, 3)))
     if target.point_id in writer.done_points():
         frames, pose = read_point(out, target.point_id)
-    xyz = np.array(key, dtype=np.float64) * QUANTUM
+    xyz = np.round(np.array(key, dtype=np.float64) * QUANTUM, DECIMALS)
     for slog in logs:
         start = sum(f.sensor_id == slog.sensor for f in frames)
         host = slog.cols["host_time"] if slog.wall_clock else (start + np.arange(len(slog))) / rate
