@@ -8,7 +8,7 @@ glued before CSI_DATA, a line cut off by a reboot, and the desktop tool's wall-c
 from __future__ import annotations
 
 import base64
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -92,7 +92,7 @@ def test_desktop_tool_wall_clock_is_the_host_time() -> None:
     lines = DESKTOP.read_text().splitlines()
     batch, stats = parse_lines(lines)
     assert stats.parsed == 5 and stats.headers == 1 and stats.garbage == 0
-    t0 = datetime(2025, 8, 26, 9, 30, 16, 322000, tzinfo=timezone.utc).timestamp()
+    t0 = datetime(2025, 8, 26, 9, 30, 16, 322000, tzinfo=UTC).timestamp()
     np.testing.assert_allclose(batch.host_time, t0 + 0.020 * np.arange(5), atol=1e-6)
     assert batch.wall_clock.all() and "log_timestamp" not in batch.extra
     np.testing.assert_array_equal(batch.raw[0, :104], _data_values(lines[1]))  # "[v, v, ...]" with spaces

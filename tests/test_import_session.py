@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,7 @@ def test_desktop_tool_file_of_2000_rows_imports_every_row_on_its_wall_clock(tmp_
     run = read_run(out)
     f = run.frames
     assert len(f) == 2000 and set(f.sensor_id) == {2}
-    t0 = datetime(2025, 8, 26, 9, 30, 16, 322000, tzinfo=timezone.utc).timestamp()
+    t0 = datetime(2025, 8, 26, 9, 30, 16, 322000, tzinfo=UTC).timestamp()
     np.testing.assert_allclose(f.host_time, t0 + np.arange(2000) * 0.02, atol=1e-6)  # the tool's own clock
     report = run.meta["importer"]["imports"][0]
     assert report["frames"] == 2000 and report["clock"] == "wall clock" and report["stats"]["headers"] == 1
