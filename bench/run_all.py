@@ -8,8 +8,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["bench_parser.py", "bench_world.py", "bench_vision.py", "bench_planner.py", "bench_train.py",
-         "bench_live.py", "bench_collect.py"]
+ORDER = ["bench_parser.py", "bench_import.py", "bench_world.py", "bench_vision.py", "bench_planner.py",
+         "bench_train.py", "bench_live.py", "bench_collect.py"]
 
 
 def main() -> int:
