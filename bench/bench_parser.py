@@ -32,12 +32,18 @@ FIXTURES = next((p for p in (Path(__file__).resolve().parents[2] / "shared" / "f
 
 
 def best(fn, repeat: int) -> float:
-    times = []
+    return best2(fn, repeat)[0]
+
+
+def best2(fn, repeat: int) -> tuple[float, float]:
+    """(best wall seconds, best process-CPU seconds): on a shared machine the CPU figure is the fair one."""
+    walls, cpus = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    return min(walls), min(cpus)
 
 
 def simulated_lines(fmt: str, n: int) -> list[str]:
@@ -52,7 +58,7 @@ def simulated_lines(fmt: str, n: int) -> list[str]:
     return (base * (n // len(base) + 1))[:n]
 
 
-def csiread_rate(lines: list[str], repeat: int) -> float | None:
+def csiread_rate(lines: list[str], repeat: int, cpu: bool = False) -> float | None:
     try:
         import csiread
     except ImportError:
@@ -64,7 +70,8 @@ def csiread_rate(lines: list[str], repeat: int) -> float | None:
         def run() -> None:
             data = csiread.ESP32(path, if_report=False)
             data.read()
-        return len(lines) / best(run, repeat)
+        wall, cpu_s = best2(run, repeat)
+        return len(lines) / (cpu_s if cpu else wall)
     finally:
         Path(path).unlink()
 
@@ -142,13 +149,15 @@ def main() -> None:
     tool_rows = FIXTURES.joinpath("esp32-csi-tool_example.csv").read_text().splitlines()[1:]
     tool_lines = (tool_rows * (args.lines // len(tool_rows) + 1))[: args.lines]
     theirs = csiread_rate(tool_lines, args.repeat)
-    print(f"\nESP32-CSI-Tool fixture rows repeated to {len(tool_lines):,} lines:")
+    theirs_cpu = csiread_rate(tool_lines, args.repeat, cpu=True)
+    print(f"\nESP32-CSI-Tool fixture rows repeated to {len(tool_lines):,} lines (wall; per process-CPU second):")
     if theirs:
-        print(f"  csiread.ESP32           {theirs:>12,.0f} lines/s")
+        print(f"  csiread.ESP32           {theirs:>12,.0f} lines/s {theirs_cpu:>12,.0f} lines/CPU-s")
     for threads in (1, 2):
-        ours = len(tool_lines) / best(lambda threads=threads: parse_lines(tool_lines, threads=threads), args.repeat)
-        ratio = f"   ratio {ours / theirs:.2f}x" if theirs else ""
-        print(f"  parse_lines threads={threads} {ours:>12,.0f} lines/s{ratio}")
+        wall, cpu_s = best2(lambda threads=threads: parse_lines(tool_lines, threads=threads), args.repeat)
+        ours, ours_cpu = len(tool_lines) / wall, len(tool_lines) / cpu_s
+        ratio = f"   ratio {ours / theirs:.2f}x wall, {ours_cpu / theirs_cpu:.2f}x CPU" if theirs else ""
+        print(f"  parse_lines threads={threads} {ours:>12,.0f} lines/s {ours_cpu:>12,.0f} lines/CPU-s{ratio}")
 
     print(f"\nsimulated lines ({args.lines:,} per format, format_line):")
     for fmt in FORMATS:

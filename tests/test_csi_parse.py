@@ -280,7 +280,8 @@ def test_radar_fast_path_edge_cases() -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(radar_lines(), st.integers(0, 2**32), st.sampled_from([{}, {"len": 128}, {"log_timestamp": 5, "taget": "t"}]))
+@given(radar_lines(), st.integers(0, 2**32 - 1),
+       st.sampled_from([{}, {"len": 128}, {"log_timestamp": 5, "taget": "t"}]))
 def test_radar_writer_fast_path_matches_general(line: str, seq: int, extra: dict) -> None:
     frame = parse_line(line)
     if frame is None:

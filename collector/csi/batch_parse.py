@@ -149,18 +149,9 @@ def _parse_chunk(fmt: str, text: bytes, rows: np.ndarray, sensor_id: int, opts: 
         fwi = cols["first_word_invalid"] != 0
     else:
         fwi = np.full(n, opts.csi_tool_first_word_invalid)
-    csi = np.empty((n, N_LLTF), np.complex64)
-    for sel in (secondary == 0, secondary != 0):
-        if keep is not None:
-            sel &= keep
-        if not sel.any():
-            continue
-        entries, need, mask = lltf_pairs(fmt, int(secondary[sel][0]), opts)
-        if counts[sel].min() < need:
-            return None
-        part = lltf_csi(raw[sel], entries, None)
-        part[np.ix_(fwi[sel], mask)] = complex(np.nan, np.nan)
-        csi[sel] = part
+    csi = _lltf_rows(fmt, raw, counts, secondary, fwi, keep, opts)
+    if csi is None:
+        return None
     stats.add(checked)
     out = {k: cols[k] if k in cols else np.full(n, DEFAULTS.get(k, 0), np.int64) for k in INT_FIELDS}
     for k in ("agc_gain", "fft_gain"):
@@ -178,6 +169,34 @@ def _parse_chunk(fmt: str, text: bytes, rows: np.ndarray, sensor_id: int, opts: 
         out = {k: v[keep] for k, v in out.items() if k != "extra"} | {
             "extra": {k: v[keep] for k, v in out["extra"].items()}, "_kept": keep}
     return out
+
+
+def _lltf_rows(fmt: str, raw: np.ndarray, counts: np.ndarray, secondary: np.ndarray, fwi: np.ndarray,
+               keep: np.ndarray | None, opts: ParseOptions) -> np.ndarray | None:
+    """CSI of every row (rows not kept are left unset); None when a row is too short for its LLTF."""
+    if keep is None and (secondary == secondary[0]).all():  # the common case: one layout, no copy
+        entries, need, mask = lltf_pairs(fmt, int(secondary[0]), opts)
+        if counts.min() < need:
+            return None
+        csi = lltf_csi(raw, entries, None)
+        if fwi.all():
+            csi[:, mask] = complex(np.nan, np.nan)
+        elif fwi.any():
+            csi[np.ix_(fwi, mask)] = complex(np.nan, np.nan)
+        return csi
+    csi = np.empty((len(raw), N_LLTF), np.complex64)
+    for sel in (secondary == 0, secondary != 0):
+        if keep is not None:
+            sel &= keep
+        if not sel.any():
+            continue
+        entries, need, mask = lltf_pairs(fmt, int(secondary[sel][0]), opts)
+        if counts[sel].min() < need:
+            return None
+        part = lltf_csi(raw[sel], entries, None)
+        part[np.ix_(fwi[sel], mask)] = complex(np.nan, np.nan)
+        csi[sel] = part
+    return csi
 
 
 def _decode(line: str | bytes, stats: ParseStats, number: int) -> str | None:

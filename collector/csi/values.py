@@ -19,18 +19,15 @@ import pyarrow as pa
 
 PIECE_BYTES = 1 << 18
 _U32 = np.uint32
-_LOW = np.array([0xFFFFFFFF, 0x00FFFFFF, 0x0000FFFF, 0x000000FF, 0], _U32)  # bytes before a value of length L
-_FIRST = np.array([0, 24, 16, 8, 0], _U32)  # bit offset of the value's first character
-_MINUS_TO_ZERO = np.array([0, 3 << 24, 3 << 16, 3 << 8, 3], _U32)  # '-' (0x2D) + 3 = '0' at that byte
 _ZEROS, _HIGH, _SIX = _U32(0x30303030), _U32(0xF0F0F0F0), _U32(0x06060606)
 
 
 def _tokens(text: bytes) -> tuple[np.ndarray, np.ndarray] | None:
-    """(int16 values, end offset in `text` of each) of the integer tokens of `text`; None when unsure."""
+    """(int8 values, values per line) of whole lines' data texts (each ending with "]"); None when unsure."""
     buf = b"   " + text  # room for the word of a value at the very start
     b = np.frombuffer(buf, np.uint8)
-    sep = np.flatnonzero((b - np.uint8(0x30) > 9) & (b != 0x2D))  # not a digit, not '-'
-    length = np.diff(sep)
+    sep = np.flatnonzero((b - np.uint8(0x30) > 9) & (b != 0x2D)).astype(np.int32)  # not a digit, not '-'
+    length = sep[1:] - sep[:-1]
     length -= 1
     keep = length > 0
     ends = sep[1:][keep]
@@ -39,48 +36,53 @@ def _tokens(text: bytes) -> tuple[np.ndarray, np.ndarray] | None:
         return None  # a value longer than "-128", or text that does not end with a separator
     ends -= 4
     w = np.ndarray((len(b) - 3,), "<u4", buffer=buf, strides=(1,))[ends]  # unaligned 4-byte windows
-    low = _LOW[length]
+    first = (4 - length.astype(_U32)) << _U32(3)  # bit offset of the value's first character in its word
+    low = (_U32(1) << first) - _U32(1)  # the bytes before the value
     w &= ~low
     w |= low & _ZEROS
-    neg = ((w >> _FIRST[length]) & _U32(0xFF)) == 0x2D
-    w += _MINUS_TO_ZERO[length] * neg
+    neg = ((w >> first) & _U32(0xFF)) == 0x2D
+    w += (neg.astype(_U32) * _U32(3)) << first  # '-' (0x2D) + 3 = '0'
     if not (((w & _HIGH) == _ZEROS) & (((w + _SIX) & _HIGH) == _ZEROS)).all() or (length <= neg).any():
         return None  # a '-' elsewhere than first, or a lone '-'
     w -= _ZEROS
     w = w * _U32(10) + (w >> _U32(8))
-    v = ((w & _U32(0xFF)) * _U32(100) + ((w >> _U32(16)) & _U32(0xFF))).astype(np.int16)
+    mag = (w & _U32(0xFF)) * _U32(100) + ((w >> _U32(16)) & _U32(0xFF))
+    if (mag - neg > 127).any():
+        return None  # outside int8 (128 only as -128)
+    v = mag.astype(np.int8)  # -128 wraps to itself
     np.negative(v, out=v, where=neg)
-    return v, ends + 1  # end offset in `text` (the 3 bytes of room and the 4-byte window cancel)
+    closes = np.flatnonzero(b == 0x5D)  # each line's "]", in the same coordinates as the value ends + 3
+    counts = np.diff(np.searchsorted(ends, closes - 3), prepend=0)
+    return v, counts
 
 
 def read_values(data: pa.ChunkedArray, sep: str, max_chars: int) -> tuple[np.ndarray, np.ndarray] | None:
     """(int8 values zero padded (N, width), values per line) of `[v<sep>v...]` texts; None when unsure."""
     data = data.combine_chunks()
     n = len(data)
-    offsets = np.frombuffer(data.buffers()[1], np.int32, n + 1, data.offset * 4).astype(np.int64)
+    offsets = np.frombuffer(data.buffers()[1], np.int32, n + 1, data.offset * 4)
     if n == 0 or np.diff(offsets).max() > max_chars:
         return None
     text = data.buffers()[2].to_pybytes()[offsets[0]: offsets[-1]]
-    offsets -= offsets[0]
-    if text.count(b"[") != n or text.count(b"]") != n:
-        return None
-    values, ends, pos = [], [], 0
-    while pos < len(text):  # pieces end at a line's "]"
+    if text.count(b"[") != n or text[-1:] != b"]":
+        return None  # (a "]" too many splits a line in two: the count per line below catches it)
+    values, counts, pos = [], [], 0
+    while pos < len(text):  # pieces of whole lines: each ends at a "]"
         end = text.find(b"]", pos + PIECE_BYTES)
         end = len(text) if end < 0 else end + 1
         got = _tokens(text[pos:end])
         if got is None:
             return None
         values.append(got[0])
-        ends.append(got[1] + pos)
+        counts.append(got[1])
         pos = end
-    v, e = np.concatenate(values), np.concatenate(ends)
-    if v.max() > 127 or v.min() < -128:
+    v = np.concatenate(values) if len(values) > 1 else values[0]
+    counts = np.concatenate(counts) if len(counts) > 1 else counts[0]
+    if len(counts) != n:
         return None
-    counts = np.diff(np.searchsorted(e, offsets))  # values whose end lies inside each line's text
     width = int(counts.max())
     if (counts == width).all():
-        return v.reshape(n, width).astype(np.int8), counts
+        return v.reshape(n, width), counts
     raw = np.zeros((n, width), np.int8)
     raw[np.arange(width) < counts[:, None]] = v
     return raw, counts
