@@ -25,6 +25,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
 from collector.csi.batch import CsiBatch, columns_from_frames, concat
+from collector.csi.blocks import BLOCK_BYTES, count_lines, list_blocks, stream_blocks, text_blocks
 from collector.csi.columns import (
     COLUMNS,
     DEFAULTS,
@@ -42,9 +43,6 @@ from collector.csi.line import BY_SHAPE, MARK, MAX_LINE_CHARS, detect_format, pa
 from collector.csi.printed import lltf_csi, lltf_pairs
 from collector.csi.stats import OUT_OF_RANGE, ParseStats, Rejected
 from collector.csi.values import read_values
-
-CHUNK_LINES = 16384
-BLOCK_BYTES = 4 << 20
 
 _DICT = pa.dictionary(pa.int32(), pa.string())  # few distinct MACs: no Python string per row
 
@@ -313,32 +311,6 @@ def _joined(chunk: list) -> bytes | None:
         return None
 
 
-def _text_blocks(text: bytes) -> Iterator[bytes]:
-    """Blocks of about BLOCK_BYTES, each ending with a newline."""
-    pos = 0
-    while pos < len(text):
-        end = text.find(b"\n", pos + BLOCK_BYTES)
-        end = len(text) if end < 0 else end + 1
-        block = text[pos:end]
-        yield block if block.endswith(b"\n") else block + b"\n"
-        pos = end
-
-
-def _list_blocks(lines: Iterable) -> Iterator[list]:
-    chunk: list = []
-    for line in lines:
-        chunk.append(line)
-        if len(chunk) == CHUNK_LINES:
-            yield chunk
-            chunk = []
-    if chunk:
-        yield chunk
-
-
-def _count(block: list | bytes) -> int:
-    return block.count(b"\n") if isinstance(block, bytes) else len(block)
-
-
 def _run(blocks: Iterable, fmt: str | None, sensor_id: int, opts: ParseOptions,
          threads: int) -> Iterator[tuple[list, ParseStats]]:
     def job(args: tuple[list | bytes, int]) -> tuple[list, ParseStats]:
@@ -350,7 +322,7 @@ def _run(blocks: Iterable, fmt: str | None, sensor_id: int, opts: ParseOptions,
         start = 0
         for block in blocks:
             yield block, start
-            start += _count(block)
+            start += count_lines(block)
 
     if threads <= 1:
         yield from map(job, numbered())
@@ -373,32 +345,13 @@ def parse_lines(
     opts = options or ParseOptions()
     if isinstance(lines, str):
         lines = lines.encode("utf-8", "surrogatepass")
-    blocks = _text_blocks(bytes(lines)) if isinstance(lines, bytes | bytearray) else _list_blocks(lines)
+    blocks = text_blocks(bytes(lines)) if isinstance(lines, bytes | bytearray) else list_blocks(lines)
     workers = min(threads or 1, os.cpu_count() or 1)
     stats, parts = ParseStats(), []
     for pt, st in _run(blocks, fmt, sensor_id, opts, workers):
         stats.add(st)
         parts += pt
     return concat(parts), stats
-
-
-def stream_blocks(f: BinaryIO, block_bytes: int = BLOCK_BYTES) -> Iterator[bytes]:
-    """A file's text in blocks ending at a newline; a run of more than MAX_LINE_CHARS without a newline is
-    given as one line (it is counted as oversized), so a file without newlines cannot fill the memory."""
-    tail = b""
-    while data := f.read(block_bytes):
-        data = tail + data
-        cut = data.rfind(b"\n") + 1
-        if cut:
-            yield data[:cut]
-            tail = data[cut:]
-        else:
-            tail = data
-        if len(tail) > max(block_bytes, 2 * MAX_LINE_CHARS):
-            yield tail[: MAX_LINE_CHARS + 1] + b"\n"  # one oversized line stands for the lot
-            tail = b""
-    if tail:
-        yield tail + b"\n"
 
 
 def parse_stream(f: BinaryIO, fmt: str | None = None, sensor_id: int = 0, options: ParseOptions | None = None,
