@@ -21,6 +21,7 @@ from collector.recording import RunWriter
 from collector.rig import Rig, RigOptions
 
 if TYPE_CHECKING:
+    from collector.sim.console_emulator import ConsoleFaults
     from collector.sim.faults import FaultPlan
 
 log = logging.getLogger("ciuav.collect")
@@ -45,11 +46,12 @@ class CollectOptions:
     mission: MissionSettings = field(default_factory=MissionSettings)
     world: dict = field(default_factory=dict)  # WorldSettings overrides for the simulator
     faults: FaultPlan | None = None  # simulator fault injection (tests, soak)
+    console_faults: dict[int, ConsoleFaults] | None = None  # per `serial: emulated` sensor of the hardware file
 
     def rig_options(self) -> RigOptions:
         return RigOptions(drone=self.drone, tello_host=self.tello_host, tello_port=self.tello_port, seed=self.seed,
                           session=self.session, realtime=self.realtime, emulator_speed=self.emulator_speed,
-                          world=self.world, faults=self.faults)
+                          world=self.world, faults=self.faults, console_faults=self.console_faults)
 
 
 @dataclass

@@ -287,12 +287,15 @@ class Mission:
             self._transition(State.BATTERY_SWAP, f"battery {st.battery} % too low to take off")
             return
         health = self.sensors.check()
-        silent = [sid for sid, problem in health.items() if problem is not None]
-        if silent:
-            log.warning("sensors not healthy before take-off: %s",
-                        "; ".join(f"{sid}: {health[sid]}" for sid in silent))
-        self._transition(State.TAKEOFF, f"battery {st.battery} %, sensors {sorted(health)} "
-                                        f"({'all answering' if not silent else f'silent: {silent}'})")
+        for _ in range(2):  # ask again: a STATUS datagram may be lost, a board may still be coming up
+            if all(problem is None for problem in health.values()):
+                break
+            health = self.sensors.check()
+        problems = [p if p.startswith((f"sensor {sid} ", f"sensor {sid}:")) else f"sensor {sid}: {p}"
+                    for sid, p in sorted(health.items()) if p is not None]
+        if problems:  # before take-off, a sensor that does not work is the user's to fix: nothing flies
+            raise MissionAborted("sensors not ready, the drone did not take off: " + "; ".join(problems))
+        self._transition(State.TAKEOFF, f"battery {st.battery} %, sensors {sorted(health)} all answering")
 
     def _takeoff(self) -> None:
         self._battery_at_takeoff = (self.clock.now(), self.drone.state().battery)

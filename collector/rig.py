@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import functools
 import logging
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Collection
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -26,6 +26,7 @@ from collector.ports import CaptureResult, Drone, Sensors
 from collector.sensors.client import FrameSink, SensorClient
 
 if TYPE_CHECKING:
+    from collector.sim.console_emulator import ConsoleFaults
     from collector.sim.faults import FaultPlan
     from collector.vision import PoseEstimator
 
@@ -94,18 +95,20 @@ def _sim_sensors(*, grid: Grid, clock: Clock, links: tuple[SensorLink, ...], on_
                         on_close=sim.close)
 
 
-def _udp_sensors(*, grid: Grid, clock: Clock, links: tuple[SensorLink, ...], on_frame: FrameSink | None) -> Sensors:
+def _udp_sensors(*, grid: Grid, clock: Clock, links: tuple[SensorLink, ...], on_frame: FrameSink | None,
+                 hw: Hardware | None = None) -> Sensors:
     """Real sensors speaking docs/sensor-protocol.md over UDP."""
     return SensorClient({s.id: (s.host, s.port) for s in links}, clock, kind="udp", info=_positions(grid),
                         on_frame=on_frame)
 
 
 def _serial_sensors(*, grid: Grid, clock: Clock, links: tuple[SensorLink, ...], on_frame: FrameSink | None,
-                    **kwargs: Any) -> Sensors:
-    # Registration point for ESP32-S3s on stock esp-radar console_test firmware over pyserial:
-    # collector/sensors/console.py implements the Sensors port; build it here from `links`.
-    raise NotImplementedError(f"sensors {[s.id for s in links]} on serial ports: collect and live talk to UDP "
-                              "sensors only for now; record serial ones with `localize import esp-csi`")
+                    hw: Hardware, simulated: Collection[int] = ()) -> Sensors:
+    """ESP32-S3s on stock esp-radar console_test firmware over pyserial (collector/sensors/console_port.py);
+    `hw` gives the network they join and the console settings, `simulated` the ids of emulated boards."""
+    from collector.sensors.console_port import ConsoleSensors
+
+    return ConsoleSensors(replace(hw, sensors=links), grid, clock, simulated, on_frame=on_frame)
 
 
 register_drone("sim", _sim_drone)
@@ -155,15 +158,19 @@ class SensorGroup:
                 log.exception("while closing %s", type(p).__name__)
 
 
-def hardware_sensors(grid: Grid, hw: Hardware, clock: Clock, on_frame: FrameSink | None = None) -> Sensors:
-    """The real sensors of a hardware file: one adapter per kind, grouped when there are several kinds."""
+def hardware_sensors(grid: Grid, hw: Hardware, clock: Clock, on_frame: FrameSink | None = None,
+                     emulated: Collection[int] = ()) -> Sensors:
+    """The sensors of a hardware file: one adapter per kind (each gets `hw`), grouped when there are several
+    kinds. `emulated`: ids of serial sensors whose boards the simulator runs (already on their ptys in `hw`)."""
     kinds: dict[str, list[SensorLink]] = {}
     for s in hw.sensors:
         kinds.setdefault(s.kind, []).append(s)
     parts: list[Sensors] = []
     try:
         for kind, links in sorted(kinds.items()):
-            parts.append(make_sensors(kind, grid=grid, clock=clock, links=tuple(links), on_frame=on_frame))
+            extra = {"simulated": tuple(emulated)} if kind == "serial" else {}
+            parts.append(make_sensors(kind, grid=grid, clock=clock, links=tuple(links), on_frame=on_frame, hw=hw,
+                                      **extra))
     except BaseException:
         for part in parts:
             part.close()
@@ -181,9 +188,10 @@ class RigOptions:
     seed: int = 0
     session: int = 0
     realtime: bool = False  # simulator: follow the wall clock instead of running as fast as possible
-    emulator_speed: float = 1.0  # Tello emulator: simulated seconds per wall second
+    emulator_speed: float = 1.0  # Tello emulator, emulated serial sensors: simulated seconds per wall second
     world: dict = field(default_factory=dict)  # WorldSettings overrides for the simulator
     faults: FaultPlan | None = None  # simulator fault injection (tests, soak)
+    console_faults: dict[int, ConsoleFaults] | None = None  # per emulated serial sensor (`serial: emulated`)
     clock: Clock | None = None  # use this clock instead of the rig's choice
     autopilot: bool = False  # live: the simulated drone flies by itself round `path` (default a loop in the grid)
     path: Any = None  # (k, 3) waypoints for the autopilot
@@ -201,6 +209,7 @@ class Rig:
         self.sim_drone = None
         self.truth: TruePose | None = None
         self.swap_battery: Callable[[], None] | None = _ask_for_battery
+        self.console_emulators: dict = {}  # sensor id -> ConsoleEmulator, for `serial: emulated` sensors
         try:
             self._build(grid, hw, opts)
         except BaseException:
@@ -209,16 +218,18 @@ class Rig:
 
     def _build(self, grid: Grid, hw: Hardware, opts: RigOptions) -> None:
         host = opts.tello_host or hw.tello_host or "192.168.10.1"
+        emulated = _emulated_serial(hw)
         # `--drone tello --tello-host 127.0.0.1` without real sensors: stock djitellopy flies the Tello
         # emulator (a simulated drone on the wire), with the port remap of docs/tello-emulator.md.
-        self.emulated = opts.drone == "tello" and host == "127.0.0.1" and not hw.sensors
+        self.emulated = opts.drone == "tello" and host == "127.0.0.1" and all(s.id in emulated for s in hw.sensors)
         simulated = opts.drone in ("sim", "kinematic") or self.emulated
         if opts.drone not in ("sim", "tello", "kinematic", None):
             raise ValueError(f"drone must be 'sim', 'tello' or 'kinematic', got {opts.drone!r}")
         if opts.clock is not None:
             self.clock = opts.clock
-        elif simulated:  # djitellopy times out in wall seconds: the emulator's world must keep wall time
-            self.clock = SimClock(speed=opts.emulator_speed if self.emulated else 1.0 if opts.realtime else None)
+        elif simulated:  # djitellopy and serial lines keep wall time: then the simulated world must follow it
+            speed = opts.emulator_speed if self.emulated else 1.0 if opts.realtime else None
+            self.clock = SimClock(speed=opts.emulator_speed if speed is None and hw.serial_sensors else speed)
         else:
             self.clock = WallClock()
         if opts.drone == "kinematic" or opts.autopilot and opts.drone == "sim":
@@ -237,20 +248,32 @@ class Rig:
             self.drone = make_drone("tello", host=host, clock=self.clock, command_port=opts.tello_port)
         if self.drone is not None:
             self._closers.append(self.drone.disconnect)
+        if emulated:
+            hw = self._console_emulators(grid, hw, opts)
         if hw.sensors:
-            self.sensors = hardware_sensors(grid, hw, self.clock, opts.on_frame)
+            self.sensors = hardware_sensors(grid, hw, self.clock, opts.on_frame, emulated)
         else:
             if self.truth is None:
                 raise ValueError("simulated sensors need a simulated drone (they compute CSI from its true pose): "
                                  "fly --drone sim, or the emulator (--drone tello --tello-host 127.0.0.1), "
                                  "or give real sensors with --hardware FILE")
-            from collector.sim.world import WorldSettings
-
-            world = WorldSettings(seed=opts.seed, session=opts.session, **opts.world)
             self.sensors = make_sensors("sim", grid=grid, clock=self.clock, on_frame=opts.on_frame, truth=self.truth,
-                                        world=world, faults=opts.faults)
+                                        world=_world(opts), faults=opts.faults)
         self._closers.append(self.sensors.close)
         self.sensors_meta = self.sensors.describe()
+
+    def _console_emulators(self, grid: Grid, hw: Hardware, opts: RigOptions) -> Hardware:
+        """Put the `serial: emulated` boards on ptys, fed by the simulated drone's true pose; the file with their
+        paths. They close after the sensors (the closers run in reverse)."""
+        if self.truth is None:
+            raise ValueError(f"{hw.source}: `serial: emulated` sensors measure the simulated drone: fly --drone sim "
+                             "or the emulator (--drone tello --tello-host 127.0.0.1)")
+        from collector.sim.console_sensors import emulate_serial_sensors
+
+        hw, closer = emulate_serial_sensors(hw, grid, self.truth, self.clock, _world(opts), opts.console_faults)
+        self._closers.append(closer)
+        self.console_emulators = closer.emulators
+        return hw
 
     def _sim_drone(self, grid: Grid, opts: RigOptions) -> None:
         """The simulated Tello the mission flies (directly, or through the emulator), faults applied."""
@@ -305,6 +328,20 @@ class Rig:
             except Exception:
                 log.exception("while closing the rig")
         self._closers = []
+
+
+def _emulated_serial(hw: Hardware) -> frozenset[int]:
+    if not hw.serial_sensors:
+        return frozenset()
+    from collector.sensors.console_port import EMULATED
+
+    return frozenset(s.id for s in hw.serial_sensors if s.serial == EMULATED)
+
+
+def _world(opts: RigOptions) -> Any:
+    from collector.sim.world import WorldSettings
+
+    return WorldSettings(seed=opts.seed, session=opts.session, **opts.world)
 
 
 def _ask_for_battery() -> None:

@@ -57,8 +57,9 @@ class ConsoleSensor:
     """One board: its port, and the worker thread that configures it and reads it."""
 
     def __init__(self, link: SensorLink, network: Network, settings: ConsoleSettings, rate_hz: float, clock: Clock,
-                 opener: Opener = _open):
+                 opener: Opener = _open, on_frame: Callable[[CsiFrame], None] | None = None):
         self.id, self.port, self.baud = link.id, link.serial, link.baud
+        self.on_frame = on_frame  # streaming (live): every frame from the drone goes here, none into captures
         self.network, self.settings, self.rate_hz, self.clock = network, settings, rate_hz, clock
         self.name = f"sensor {self.id} ({self.port})"
         self.drone_mac = network.drone_mac
@@ -165,9 +166,11 @@ class ConsoleSensor:
             if result.mac != self.drone_mac:
                 return
             self.drone_frames += 1
-            if in_window and len(cap.frames) < cap.n:
+            if in_window and len(cap.frames) < cap.n and self.on_frame is None:
                 cap.frames.append(result)
             self._changed.notify_all()
+        if self.on_frame is not None:
+            self.on_frame(result)
 
     # -- commands --------------------------------------------------------------------------------------
 
@@ -330,7 +333,7 @@ class ConsoleSensor:
         with self._lock:
             self._capture = _Capture(capture_id, n, rate_hz, self.clock.now(), window_s)
             streaming = self.state == "streaming"
-        if streaming:  # tag the lines of this capture (taget_seq / taget columns) for the record
+        if streaming and self.on_frame is None:  # tag the lines of this capture (taget columns) for the record
             self._commands.append(f"radar --collect_number 1 --collect_tagets {tag} "
                                   f"--collect_duration {max(1, round(window_s * 1000))}")
         return streaming

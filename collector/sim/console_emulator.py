@@ -26,8 +26,9 @@ import shlex
 import threading
 import time
 import tty
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -57,6 +58,7 @@ class ConsoleFaults:
     mute: bool = False  # prints nothing readable (wrong baud rate, other firmware): never a prompt
     join_fails: bool = False  # the access point never answers (full, out of range, wrong password)
     silent: bool = False  # joins but prints no CSI (e.g. its filter keeps only another transmitter's frames)
+    injected: Counter = field(default_factory=Counter)  # what the emulator did (its `injected`), for the tests
 
 
 class ConsoleEmulator:
@@ -76,7 +78,9 @@ class ConsoleEmulator:
         tty.setraw(self._slave)
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
-        self.injected = {"reboots": 0, "dropped": 0, "glued": 0, "foreign": 0, "lines": 0, "overrun": 0}
+        self.injected = self.faults.injected  # shared with the faults, so a test that only holds those sees it
+        for key in ("reboots", "dropped", "glued", "foreign", "lines", "overrun", "joins"):
+            self.injected.setdefault(key, 0)
         self.commands: list[str] = []  # every command line received, for the tests
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -251,6 +255,7 @@ class ConsoleEmulator:
                                         "gw: 192.168.10.1")
         with self._lock:
             self.connected = True
+            self.injected["joins"] += 1
             if self.auto_ping:  # the current firmware pings its gateway as soon as it has an address
                 self._log("app_main", "Send ping data to router")
                 self.pings.append(self.interval_ms)

@@ -17,10 +17,10 @@ import numpy as np
 from collector.clock import Clock
 from collector.grid import Grid
 from collector.hardware import Hardware
+from collector.sensors.console_port import EMULATED
 from collector.sim.console_emulator import ConsoleEmulator, ConsoleFaults
 from collector.sim.world import DRONE_MAC, CsiWorld, WorldSettings
 
-EMULATED = "emulated"  # the `serial:` value of a sensor the simulator emulates
 TruePose = Callable[[float], tuple]
 
 
