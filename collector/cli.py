@@ -15,6 +15,7 @@ from pathlib import Path
 from collector.collect import CollectInterrupted, CollectOptions, collect, format_summary
 from collector.grid import GridError
 from collector.hardware import HardwareError
+from collector.mission import MissionAborted
 from collector.recording import RecordingError
 
 
@@ -38,6 +39,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-rerun", action="store_true", help="do not write flight.rrd")
     p.add_argument("--realtime", action="store_true", help="simulator: run in real time, not as fast as possible")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
+    p.add_argument("--check", action="store_true",
+                   help="pre-flight check only (sensors, drone, camera, markers; never takes off): one line per item, "
+                        "exit 0 when all pass, 1 otherwise; see docs/hardware.md")
     return p
 
 
@@ -56,8 +60,12 @@ def main(argv: list[str] | None = None) -> int:
                           viewer=args.viewer, rerun=not args.no_rerun, hardware=args.hardware,
                           realtime=args.realtime, emulator_speed=args.emulator_speed, progress=not args.quiet)
     try:
+        if args.check:
+            from collector.preflight import run_check
+
+            return run_check(opts)
         result = collect(opts)
-    except (GridError, HardwareError, RecordingError, ValueError, NotImplementedError) as e:
+    except (GridError, HardwareError, RecordingError, MissionAborted, ValueError, NotImplementedError) as e:
         print(f"collect: error: {e}", file=sys.stderr)
         return 2
     except CollectInterrupted as e:

@@ -66,10 +66,12 @@ class ConsoleSensors:
         out = {sid: s.wait_ready(max(0.0, deadline - time.monotonic())) for sid, s in self.sensors.items()}
         healthy = [sid for sid, p in out.items() if p is None]
         start = {sid: self.sensors[sid].drone_frames for sid in healthy}
+        t0 = self.clock.now()
         time.sleep(rate_window_s)
+        elapsed = max(self.clock.now() - t0, 1e-6)  # clock seconds: the rate is per clock second (emulators)
         for sid in healthy:
             s = self.sensors[sid]
-            rate = self.rates[sid] = (s.drone_frames - start[sid]) / rate_window_s
+            rate = self.rates[sid] = (s.drone_frames - start[sid]) / elapsed
             if rate < MIN_RATE_SHARE * self.rate_hz:
                 out[sid] = (f"{s.name}: {rate:.0f} CSI frames/s from the drone ({s.drone_mac}), expected "
                             f"~{self.rate_hz:.0f}; check the drone's distance and the channel's traffic, and the "
