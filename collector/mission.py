@@ -27,6 +27,7 @@ from collector.grid import Grid, Target
 from collector.labels import PoseTrack, label_frames
 from collector.planner import plan_tour, route_leg
 from collector.ports import Drone, Estimator, FlightLogger, Recorder, Sensors
+from collector.preflight import sensor_health
 from collector.safety import SafetyGuard
 
 log = logging.getLogger("ciuav.mission")
@@ -286,11 +287,7 @@ class Mission:
                 raise MissionAborted(f"battery {st.battery} % below {self.s.min_takeoff_battery} % and no way to swap")
             self._transition(State.BATTERY_SWAP, f"battery {st.battery} % too low to take off")
             return
-        health = self.sensors.check()
-        for _ in range(2):  # ask again: a STATUS datagram may be lost, a board may still be coming up
-            if all(problem is None for problem in health.values()):
-                break
-            health = self.sensors.check()
+        health = sensor_health(self.sensors)  # asked up to three times
         problems = [p if p.startswith((f"sensor {sid} ", f"sensor {sid}:")) else f"sensor {sid}: {p}"
                     for sid, p in sorted(health.items()) if p is not None]
         if problems:  # before take-off, a sensor that does not work is the user's to fix: nothing flies

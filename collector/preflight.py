@@ -25,10 +25,10 @@ from collector.clock import Clock
 from collector.grid import Grid, load_grid
 from collector.hardware import Hardware, load_hardware
 from collector.ports import Drone, Sensors
-from collector.rig import Rig, RigOptions
 
 if TYPE_CHECKING:
     from collector.collect import CollectOptions
+    from collector.rig import RigOptions
     from collector.vision import PoseEstimator
 
 HELD_UP_CM = 30  # ToF above this: the drone is held up over the floor, its camera can see whole markers
@@ -46,9 +46,21 @@ class Item:
         return f"{mark:<4}  {self.name}: {self.detail}"
 
 
-def sensor_items(sensors: Sensors, rate_hz: float) -> list[Item]:
-    """One item per sensor, from the adapter's own check (it blocks until each sensor is ready or failed)."""
+def sensor_health(sensors: Sensors, tries: int = 3) -> dict[int, str | None]:
+    """The adapter's own check (it blocks until each sensor is ready or failed), asked again while a problem
+    remains, up to `tries` times: one STATUS datagram may be lost, one rate window may catch a busy host. A
+    serial board that failed answers at once, with its problem (docs/hardware.md)."""
     health = sensors.check()
+    for _ in range(tries - 1):
+        if all(problem is None for problem in health.values()):
+            break
+        health = sensors.check()
+    return health
+
+
+def sensor_items(sensors: Sensors, rate_hz: float) -> list[Item]:
+    """One item per sensor, from `sensor_health`."""
+    health = sensor_health(sensors)
     described = {d["id"]: d for d in sensors.describe()}  # after the check: a learned drone MAC is in it
     rates = {sid: r for part in getattr(sensors, "parts", [sensors]) for sid, r in getattr(part, "rates", {}).items()}
     items = []
@@ -119,6 +131,8 @@ def camera_items(drone: Drone, estimator: PoseEstimator, clock: Clock, grid: Gri
 
 def preflight(grid: Grid, hw: Hardware, opts: RigOptions, min_battery: int = 25) -> list[Item]:
     """Build the rig (emulated boards included), check everything, tear it down. No take-off."""
+    from collector.rig import Rig  # here: the mission imports this module for `sensor_health` only
+
     rig = Rig(grid, hw, opts)
     try:
         items: list[Item] = []
@@ -134,7 +148,7 @@ def preflight(grid: Grid, hw: Hardware, opts: RigOptions, min_battery: int = 25)
         rig.close()
 
 
-def run_check(opts: CollectOptions, out: TextIO = sys.stdout) -> int:
+def run_check(opts: CollectOptions, out: TextIO | None = None) -> int:
     """`collect --check`: print one line per item and a verdict; 0 when nothing failed, else 1."""
     if opts.grid is None:
         raise ValueError("collect --check needs --grid GRID.yaml (the sensors' places, the rate, the markers)")
@@ -148,6 +162,7 @@ def run_check(opts: CollectOptions, out: TextIO = sys.stdout) -> int:
         items = preflight(grid, hw, opts.rig_options(), opts.mission.min_takeoff_battery)
     finally:
         console_log.setLevel(level)
+    out = out or sys.stdout
     for item in items:
         out.write(item.line() + "\n")
     failed = [i.name for i in items if i.ok is False]
