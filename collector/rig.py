@@ -5,8 +5,9 @@ registries, `make_drone(kind, ...)` ("sim", "tello") and `make_sensors(kind, ...
 "serial"); the simulator is registered exactly like the real hardware. Adapters are imported only
 when asked for, so a real flight never loads the simulated world and the simulator never needs
 djitellopy. `Rig` is what `collect`, `localize live` and the tests use; `SensorGroup` combines
-several sensor adapters (some UDP, some serial, ...) into one. The learning side (`localization/`)
-reaches the simulator only through this module.
+several sensor adapters (some UDP, some serial, ...) into one. Sensors with `serial: emulated` get emulated
+console_test boards fed by the simulated drone. The learning side (`localization/`) reaches the simulator
+only through this module.
 """
 
 from __future__ import annotations

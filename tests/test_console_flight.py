@@ -2,7 +2,7 @@
 any sensor port (start_capture, poll while holding, stop_capture), saved with RunWriter and read back.
 
 The drone is scripted here (it sits on each target while that target is captured); `collect --hardware` with
-the simulated drone flying is wired in collector/rig.py (see the report of this branch).
+the simulated drone flying is tests/test_serial_collect.py.
 """
 
 from __future__ import annotations
