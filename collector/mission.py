@@ -29,6 +29,7 @@ from collector.interrupts import EMERGENCY_KEY, EmergencyStopRequested, stop_hin
 from collector.labels import PoseTrack, label_frames
 from collector.planner import plan_tour, route_leg
 from collector.ports import Drone, Estimator, FlightLogger, Recorder, Sensors
+from collector.preflight import sensor_health
 from collector.recording.capture import frame_problem
 from collector.safety import SafetyGuard
 
@@ -340,13 +341,12 @@ class Mission:
                 raise MissionAborted(f"battery {st.battery} % below {self.s.min_takeoff_battery} % and no way to swap")
             self._transition(State.BATTERY_SWAP, f"battery {st.battery} % too low to take off")
             return
-        health = self.sensors.check()
-        silent = [sid for sid, problem in health.items() if problem is not None]
-        if silent:
-            log.warning("sensors not healthy before take-off: %s",
-                        "; ".join(f"{sid}: {health[sid]}" for sid in silent))
-        self._transition(State.TAKEOFF, f"battery {st.battery} %, sensors {sorted(health)} "
-                                        f"({'all answering' if not silent else f'silent: {silent}'})")
+        health = sensor_health(self.sensors)  # asked up to three times
+        problems = [p if p.startswith((f"sensor {sid} ", f"sensor {sid}:")) else f"sensor {sid}: {p}"
+                    for sid, p in sorted(health.items()) if p is not None]
+        if problems:  # before take-off, a sensor that does not work is the user's to fix: nothing flies
+            raise MissionAborted("sensors not ready, the drone did not take off: " + "; ".join(problems))
+        self._transition(State.TAKEOFF, f"battery {st.battery} %, sensors {sorted(health)} all answering")
 
     def _takeoff(self) -> None:
         self._battery_at_takeoff = (self.clock.now(), self.drone.state().battery)

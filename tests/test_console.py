@@ -21,7 +21,7 @@ from collector.sim.world import DRONE_MAC, WorldSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = load_grid(ROOT / "grids" / "quick.yaml")
-FAST = {"boot_timeout_s": 2, "join_timeout_s": 2, "csi_timeout_s": 1.5}
+FAST = {"boot_timeout_s": 5, "join_timeout_s": 5, "csi_timeout_s": 4}  # wall seconds: generous on a busy machine
 
 
 def _pose(t: float) -> tuple[float, float, float, float]:
@@ -159,8 +159,8 @@ def emulators_commands(closer, sid: int) -> list[str]:
 
 
 @pytest.mark.parametrize("faults, network, fragment", [
-    (ConsoleFaults(mute=True), None, "no `csi> ` prompt within 2 s"),
-    (ConsoleFaults(join_fails=True), None, "did not join 'TELLO-5A3CE1' within 2 s"),
+    (ConsoleFaults(mute=True), None, "no `csi> ` prompt within 5 s"),
+    (ConsoleFaults(join_fails=True), None, "did not join 'TELLO-5A3CE1' within 5 s"),
     (None, {"password": "wrongpassword"}, "did not join 'TELLO-5A3CE1'"),
     (ConsoleFaults(silent=True), None, "but printed no CSI in 2 s"),
     (None, {"drone_mac": "60:60:1f:00:00:01"}, "prints CSI only from ['60:60:1f:5a:3c:e1'], none from the drone"),

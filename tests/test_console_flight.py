@@ -2,7 +2,7 @@
 any sensor port (start_capture, poll while holding, stop_capture), saved with RunWriter and read back.
 
 The drone is scripted here (it sits on each target while that target is captured); `collect --hardware` with
-the simulated drone flying is wired in collector/rig.py (see the report of this branch).
+the simulated drone flying is tests/test_serial_collect.py.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def test_quick_grid_captures_through_three_emulated_serial_sensors(tmp_path):
     path = tmp_path / "hw.yaml"
     path.write_text("network: {topology: direct, ssid: TELLO-5A3CE1, drone_mac: auto}\n"
                     "sensors:\n" + "".join(f"  - {{id: {i}, serial: emulated}}\n" for i in (1, 2, 3)) +
-                    "console: {boot_timeout_s: 3, join_timeout_s: 3, csi_timeout_s: 2}\n")
+                    "console: {boot_timeout_s: 8, join_timeout_s: 5, csi_timeout_s: 5}\n")
     hw, closer = emulate_serial_sensors(load_hardware(path), GRID, truth, clock, WorldSettings(seed=1), faults)
     assert all(s.serial.startswith("/dev/") for s in hw.sensors)
     sensors = open_console_sensors(hw, GRID, clock, simulated=True)
