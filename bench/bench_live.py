@@ -39,7 +39,7 @@ def small_model(grid, path: Path) -> Path:
     X, m, y = world_samples(grid, along(SQUARE, 0.03), 12)
     Xv, mv, yv = world_samples(grid, along(SQUARE, 0.09) + [0.015, 0.0, 0.0], 6)
     config = TrainConfig(epochs=12, lr=1e-2, batch_size=32, f_h=32, hidden=32, moddrop_prob=0.2,
-                         share_levels=(1.0,), progress=False, patience=None)
+                         share_levels=(1.0,), progress=False, patience_steps=None, min_steps=0)
     return save_checkpoint(train_model("sis-resnet", X, m, y, Xv, mv, yv, config), path)
 
 

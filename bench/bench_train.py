@@ -60,7 +60,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     data, val = synthetic(args.n, args.f), synthetic(256, args.f, seed=1)
-    fast = TrainConfig.fast(epochs=2, patience=None, progress=False)
+    fast = TrainConfig.fast(epochs=2, patience_steps=None, min_steps=0, progress=False)
     paper_batch = dataclasses.replace(fast, batch_size=32, schedule="none", lr=1e-4)
     batched = synthetic(8192, args.f, seed=2)
 

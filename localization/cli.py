@@ -25,7 +25,7 @@ import numpy as np
 
 from collector.recording import META_NAME, RecordingError
 from localization.dataset import DatasetSettings, load_dataset
-from localization.models import zoo
+from localization import zoo
 from localization.train import CheckpointError
 
 RECORDINGS = Path("recordings")

@@ -6,9 +6,12 @@ Experiments (each one table and one figure in `report.md`):
 3. training share: 25, 50, 75, 100 % of the training samples;
 4. sensors: {3}, {1}, {1,3}, {1,2,3}, as one SiS model evaluated with sensors missing and as
    models trained per configuration;
-5. held-out points: positions never seen in training (the paper does not test this).
-Models are selected (early stopping) on a validation split cut from the training data only; the
-test set is touched once, for the numbers. Experiments 2-5 train `side_model` (SiS-ResNet by default: on a
+5. held-out points: positions never seen in training (the paper does not test this);
+6. small data: a 1,000-sample set in the authors' npy format from the simulated world (localization.smalldata),
+   imported as a user would, test from a separate capture; k-fold CV chooses, then every model refits.
+Every choice (training length, kNN's k and distance, SiS's memory blend) is made on a validation split cut
+from the training data only (across sessions where there are several); the test set is touched once, for
+the numbers. Experiments 2-5 train `side_model` (SiS-ResNet by default: on a
 CPU it trains 2.5x faster than SiS-MobileNet, whose depthwise convolutions are slow there, at the same accuracy).
 By default the training set is subsampled to the paper's N = 10,000 samples and the test set to 10,000, and
 experiments 2-5 train on at most 5,000 (`--full` uses everything).
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
@@ -30,12 +34,13 @@ from threadpoolctl import threadpool_limits
 
 from localization.dataset import Dataset, DatasetSettings, load_dataset
 from localization.metrics import cdf, errors, localization_metrics
-from localization.models import zoo
+from localization import zoo
 from localization.signal import Preprocess
-from localization.splits import Split, by_points, default_split, subsample, validation_split
+from localization.smalldata import SmallSetSpec, import_small_set
+from localization.splits import Split, by_points, cv_folds, default_split, subsample, validation_split
 from localization.train import TrainConfig
 
-EXPERIMENTS = ("models", "ablation", "train_share", "sensors", "held_out_points")
+EXPERIMENTS = ("models", "ablation", "train_share", "sensors", "held_out_points", "small_data")
 SENSOR_CONFIGS = ((3,), (1,), (1, 3), (1, 2, 3))
 SHARES = (0.25, 0.5, 0.75, 1.0)
 HEADLINE = ("mean_error_m", "median_error_m", "p90_error_m", "rmse_m", "r2")
@@ -49,12 +54,17 @@ class EvalSettings:
     max_train: int | None = 10_000
     max_test: int | None = 10_000
     # The fast preset, shortened for the many trainings of a report (early stopping still decides).
-    train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=16, patience=5, progress=False))
+    train_config: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=16, patience_steps=800,
+                                                                          progress=False))
     side_seeds: int = 2  # seeds for experiments 2-5 (the headline experiment 1 uses `seeds`)
     side_max_train: int | None = 5_000  # experiments 2-5 train on at most this many samples
     side_model: str = "sis-resnet"  # the SiS of experiments 2-5
     baseline_kwargs: dict = field(default_factory=dict)  # e.g. {"loclite": {"epochs": 20}}
     jobs: int = 1  # worker processes for the trainings (`localize evaluate` uses one per core)
+    # Experiment 6: a small authors'-format set from the simulated world (localization.smalldata)
+    small_spec: SmallSetSpec = field(default_factory=SmallSetSpec)
+    small_models: tuple[str, ...] = ("sis-resnet", "single-task", "loclite", "sslul", "knn", "knn1")
+    cv_folds: int = 3  # folds of the small-set cross-validation
 
 
 @dataclass
@@ -63,6 +73,7 @@ class Data:
     val: Dataset
     test: Dataset
     note: str
+    folds: list[np.ndarray] | None = None  # small sets: CV folds over `train` (which then holds every row)
 
 
 def _cap(idx: np.ndarray, n: int | None, seed: int) -> np.ndarray:
@@ -92,12 +103,44 @@ def prepare(train_runs: list[Path], test_runs: list[Path] | None, preprocess: Pr
     return Data(train, val, test, note)
 
 
+def _fit(model, train: Dataset, data: Data, seed: int) -> None:
+    """Fit on `train`: by k-fold CV over train + validation for small sets (models that choose), else with the
+    validation split; sessions go along so cross-session choices are validated across sessions."""
+    if data.folds is not None:
+        pool = train
+        if isinstance(model, (zoo.NeuralModel, zoo.KnnChosen)):
+            model.fit(pool.X, pool.mask, pool.y, seed=seed, groups=pool.session, folds=data.folds)
+        else:  # the faithful baselines take one validation fold for their early stopping
+            held = data.folds[0]
+            inside = np.setdiff1d(np.arange(len(pool)), held)
+            model.fit(pool.X[inside], pool.mask[inside], pool.y[inside], pool.X[held], pool.mask[held],
+                      pool.y[held], seed=seed)
+        return
+    extra = {}
+    if isinstance(model, (zoo.NeuralModel, zoo.KnnChosen)):
+        extra = {"groups": train.session, "val_groups": data.val.session}
+    model.fit(train.X, train.mask, train.y, data.val.X, data.val.mask, data.val.y, seed=seed, **extra)
+
+
+def small_data(s: EvalSettings, workdir: Path) -> Data:
+    """Experiment 6's data: the simulated small set written as the authors' npy files and imported."""
+    train_run, test_run = import_small_set(workdir, s.small_spec)
+    tr, te = load_dataset([train_run]), load_dataset([test_run])
+    folds = cv_folds(tr, np.arange(len(tr)), s.cv_folds)
+    seen = {tuple(np.round(p, 3)) for p in tr.y.tolist()}
+    n_seen = sum(tuple(np.round(p, 3)) in seen for p in te.y.tolist())
+    note = (f"{len(tr)} training samples at {len(seen)} positions, {len(te)} test samples from a separate capture "
+            f"({n_seen} at positions seen in training), no gains; choices by {len(folds)}-fold CV, then refit")
+    return Data(tr, tr.subset(np.arange(0)), te, note, folds=folds)
+
+
 def fit_and_score(name: str, data: Data, seed: int, s: EvalSettings, train: Dataset | None = None,
-                  test_mask: np.ndarray | None = None, keep_model: bool = False) -> dict:
+                  test_mask: np.ndarray | None = None, keep_model: bool = False,
+                  config: TrainConfig | None = None) -> dict:
     train = train if train is not None else data.train
-    model = zoo.make(name, s.train_config, **s.baseline_kwargs.get(name, {}))
+    model = zoo.make(name, config or s.train_config, **s.baseline_kwargs.get(name, {}))
     t0 = time.perf_counter()
-    model.fit(train.X, train.mask, train.y, data.val.X, data.val.mask, data.val.y, seed=seed)
+    _fit(model, train, data, seed)
     fit_s = time.perf_counter() - t0
     mask = data.test.mask if test_mask is None else test_mask
     X = np.where(mask[:, :, None], data.test.X, 0.0).astype(np.float32)
@@ -107,6 +150,8 @@ def fit_and_score(name: str, data: Data, seed: int, s: EvalSettings, train: Data
     m = localization_metrics(data.test.y[rows], pred)
     m.update(seed=seed, train_wall_s=round(fit_s, 2), predict_wall_s=round(time.perf_counter() - t0, 3),
              n_train=len(train))
+    if getattr(model, "chosen", ""):
+        m["chosen"] = model.chosen
     w = getattr(model, "sensor_weights", lambda: None)()
     if w is not None:
         m["sensor_weights"] = [float(v) for v in np.asarray(w).ravel()]
@@ -124,6 +169,9 @@ def summarise(runs: list[dict]) -> dict:
            "std": {k: float(np.std([r[k] for r in runs])) for k in keys},
            "mae_axis_m": np.mean([r["mae_axis_m"] for r in runs], axis=0).tolist(),
            "per_seed": [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs]}
+    chosen = [r["chosen"] for r in runs if r.get("chosen")]
+    if chosen:
+        out["chosen"] = list(dict.fromkeys(chosen))
     if "sensor_weights" in runs[0]:
         out["sensor_weights"] = np.mean([r["sensor_weights"] for r in runs], axis=0).tolist()
     return out
@@ -165,13 +213,14 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
     """Every selected experiment; all trainings are queued first and run on `s.jobs` workers."""
     runner = _Runner(s.jobs)
     try:
-        return _run_experiments(train_runs, test_runs, s, log, runner)
+        with tempfile.TemporaryDirectory(prefix="ciuav-small-") as workdir:
+            return _run_experiments(train_runs, test_runs, s, log, runner, Path(workdir))
     finally:
         runner.close()
 
 
 def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: EvalSettings, log,
-                     runner: _Runner) -> dict:
+                     runner: _Runner, workdir: Path) -> dict:
     t_start = time.perf_counter()
     results: dict = {"experiments": {}, "seeds": list(range(s.seeds)), "side_seeds": list(range(s.side_seeds)),
                      "train_config": asdict(s.train_config), "jobs": s.jobs,
@@ -235,6 +284,12 @@ def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Ev
             for seed in side:
                 jobs["held_out_points", name, seed] = runner.submit(name, held, seed, s)
 
+    if exp("small_data"):
+        small = small_data(s, workdir)
+        for name in s.small_models:
+            for seed in side:
+                jobs["small_data", name, seed] = runner.submit(name, small, seed, s)
+
     def collect(key: tuple, seeds) -> list[dict]:
         return [jobs[(*key, seed)].result() for seed in seeds]
 
@@ -285,6 +340,16 @@ def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Ev
             log(f"[held_out_points] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m")
         table["note"] = held.note
         results["experiments"]["held_out_points"] = table
+
+    if exp("small_data"):
+        table = {}
+        for name in s.small_models:
+            runs = collect(("small_data", name), side)
+            table[name] = summarise(runs)
+            curves.setdefault("small_data", {})[name] = np.concatenate([r["_errors"] for r in runs])
+            log(f"[small_data] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m")
+        table["note"] = small.note
+        results["experiments"]["small_data"] = table
 
     results["wall_s"] = round(time.perf_counter() - t_start, 1)
     results["_curves"] = curves

@@ -5,6 +5,8 @@
 - `by_time`: one run only: within each point, the first part of the capture trains and the last
   part tests, with a gap between them so neighbouring, correlated frames never straddle the split.
 A validation split always comes out of the training part (`validation_split`), never the test set.
+Small training sets are validated by k-fold cross-validation instead (`cv_folds`): folds cut by session,
+or by time block within each capture, never by single neighbouring frames of a long capture.
 All functions return index arrays into the dataset.
 """
 
@@ -47,6 +49,28 @@ def time_blocks(ds: Dataset, idx: np.ndarray, tail: float, gap: float) -> tuple[
 def validation_split(ds: Dataset, train: np.ndarray, share: float = 0.15, gap: float = 0.05) -> tuple:
     """Validation from training data only: the last `share` of every training point's samples."""
     return time_blocks(ds, train, share, gap)
+
+
+def cv_folds(ds: Dataset, idx: np.ndarray, k: int = 3, seed: int = 0) -> list[np.ndarray]:
+    """k folds of positions into idx (the rows ds[idx]): one per session when idx spans several sessions
+    (the test is a new session), else contiguous time blocks of each capture (run, point): a capture's
+    samples in time order are cut into k blocks and block j goes to fold (j + offset) mod k, with a random
+    offset per capture so that captures shorter than k samples spread over every fold."""
+    sessions = np.unique(ds.session[idx])
+    if len(sessions) > 1:
+        return [np.flatnonzero(ds.session[idx] == s) for s in sessions]
+    if k < 2:
+        raise ValueError(f"cv_folds: k must be >= 2, got {k}")
+    key = ds.run[idx].astype(np.int64) * 10_000_000 + ds.point_id[idx]
+    order = np.lexsort((ds.t[idx], key))
+    k_sorted = key[order]
+    bounds = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1], True])
+    rng = np.random.default_rng(seed)
+    fold = np.zeros(len(idx), dtype=int)
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        block = (np.arange(b - a) * k) // (b - a)
+        fold[order[a:b]] = (block + rng.integers(k)) % k
+    return [np.flatnonzero(fold == j) for j in range(k) if (fold == j).any()]
 
 
 def by_session(ds: Dataset, test_sessions: tuple[int, ...] | None = None, val_share: float = 0.15) -> Split:

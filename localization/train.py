@@ -26,7 +26,7 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +34,8 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from localization.models.backbones import BACKBONES
+from localization.models.factory import make_model, parse_kind
+from localization.models.memory import SPACES, FingerprintMemory, blend
 from localization.models.sis import SingleTaskModel, SisModel, sis_loss
 
 CHECKPOINT_FORMAT = "ciuav-localization-checkpoint"
@@ -50,12 +51,18 @@ class CheckpointError(RuntimeError):
 class TrainConfig:
     """Training settings; the defaults are the `fast` preset (minutes on 2 cores)."""
 
+    # The run is `epochs` epochs, or longer when that is under `min_steps` optimiser steps: on 700 samples
+    # 16 epochs were 175 steps and stopped long before the model fitted (R² 0.15-0.34 on a real small set).
     epochs: int = 30
+    min_steps: int = 1500
+    max_epochs: int = 1000
     batch_size: int = 64  # more optimiser steps per epoch: at 10k samples, 256 left SiS under-fitted
     lr: float = 3e-3
     schedule: str = "onecycle"
     weight_decay: float = 1e-4
-    patience: int | None = 6
+    patience_steps: int | None = 1000  # early stopping: optimiser steps without a better validation RMSE
+    refit: bool = False  # after choosing the length on validation, retrain on training + validation
+    memory: str = "embedding"  # SiS's fingerprint memory space (localization.models.memory.SPACES; "off": none)
     lambda_s: float = 0.01
     lambda_v: float = 0.1
     tau: float = 1.0
@@ -76,7 +83,8 @@ class TrainConfig:
     @classmethod
     def paper(cls, **overrides) -> TrainConfig:
         """The paper's settings: Adam 1e-4, batch 32, 400 epochs, constant LR, no early stopping."""
-        base = {"epochs": 400, "batch_size": 32, "lr": 1e-4, "schedule": "none", "weight_decay": 0.0, "patience": None}
+        base = {"epochs": 400, "batch_size": 32, "lr": 1e-4, "schedule": "none", "weight_decay": 0.0,
+                "patience_steps": None, "min_steps": 0}
         return cls(**{**base, **overrides})
 
     @classmethod
@@ -87,34 +95,22 @@ class TrainConfig:
         self.share_levels = tuple(float(q) for q in self.share_levels)
         if self.schedule not in SCHEDULES:
             raise ValueError(f"TrainConfig.schedule: {self.schedule!r} not in {SCHEDULES}")
-        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
-            raise ValueError(f"TrainConfig: epochs, batch_size, lr must be positive ({self.epochs}, "
-                             f"{self.batch_size}, {self.lr})")
+        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.max_epochs < 1:
+            raise ValueError(f"TrainConfig: epochs, max_epochs, batch_size, lr must be positive ({self.epochs}, "
+                             f"{self.max_epochs}, {self.batch_size}, {self.lr})")
+        if self.min_steps < 0 or (self.patience_steps is not None and self.patience_steps < 1):
+            raise ValueError(f"TrainConfig: min_steps must be >= 0 and patience_steps >= 1 or None "
+                             f"({self.min_steps}, {self.patience_steps})")
         if not self.share_levels or any(not 0 < q <= 1 for q in self.share_levels):
             raise ValueError(f"TrainConfig.share_levels: each share must be in (0, 1], got {self.share_levels}")
         if self.gain_jitter_db < 0:
             raise ValueError(f"TrainConfig.gain_jitter_db: must be >= 0, got {self.gain_jitter_db}")
         if not 0 <= self.share_task_prob <= 1:
             raise ValueError(f"TrainConfig.share_task_prob: must be in [0, 1], got {self.share_task_prob}")
+        if self.memory not in SPACES:
+            raise ValueError(f"TrainConfig.memory: {self.memory!r} not in {SPACES}")
         if not 0 <= self.moddrop_prob <= 1:
             raise ValueError(f"TrainConfig.moddrop_prob: must be in [0, 1], got {self.moddrop_prob}")
-
-
-def parse_kind(kind: str) -> tuple[str, str]:
-    """"sis-mobilenet" -> ("sis", "mobilenet"); "single-task-resnet" -> ("single-task", "resnet")."""
-    for family in ("sis", "single-task"):
-        prefix = family + "-"
-        if kind.startswith(prefix) and kind[len(prefix):] in BACKBONES:
-            return family, kind[len(prefix):]
-    raise ValueError(f"unknown model kind {kind!r}; expected sis-<b> or single-task-<b>, b in {BACKBONES}")
-
-
-def make_model(kind: str, n_sensors: int, f: int, f_h: int = 128, hidden: int = 128,
-               fusion: str = "concat") -> SisModel | SingleTaskModel:
-    family, backbone = parse_kind(kind)
-    if family == "sis":
-        return SisModel(backbone=backbone, n_sensors=n_sensors, f=f, f_h=f_h, hidden=hidden, fusion=fusion)
-    return SingleTaskModel(backbone=backbone, n_sensors=n_sensors, f=f, f_h=f_h, hidden=hidden)
 
 
 @dataclass
@@ -126,9 +122,14 @@ class Trained:
     config: TrainConfig
     history: list[dict] = field(default_factory=list)
     best_epoch: int = 0
+    best_step: int = 0  # optimiser steps up to the kept weights
+    steps_run: int = 0
     wall_time_s: float = 0.0
     n_train: int = 0
     meta: dict = field(default_factory=dict)  # plain types: preprocessing, sensor ids, subcarriers, data
+    # SiS's fingerprint memory (localization.models.memory): {"space", "k", "t", "X", "mask", "y"} or None
+    memory: dict | None = None
+    _memory_index: FingerprintMemory | None = field(default=None, repr=False, compare=False)
 
     def _batches(self, X: np.ndarray, mask: np.ndarray):
         X, mask = _check_inputs(X, mask, None, "X", self.model.n_sensors, self.model.f)
@@ -139,9 +140,43 @@ class Trained:
                 yield self.model(torch.from_numpy(X[start:start + step]), torch.from_numpy(mask[start:start + step]))
 
     def predict(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Fused positions (N, 3) for any non-empty sensor subset given by mask."""
+        """Positions (N, 3) for any non-empty sensor subset given by mask (with the memory's blend, if any)."""
+        regressed = self.regress(X, mask)
+        if not self.memory or self.memory["t"] == 0 or len(regressed) == 0:
+            return regressed
+        retrieved, d = self.memory_index().query(self.features(X, mask, self.memory["space"]), self.memory["k"])
+        return blend(regressed, retrieved, d, self.memory["t"])
+
+    def regress(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The network's own fused positions (N, 3), without the fingerprint memory."""
         out = [fused.numpy() for fused, _ in self._batches(X, mask)]
         return np.concatenate(out) if out else np.zeros((0, 3), np.float32)
+
+    def features(self, X: np.ndarray, mask: np.ndarray, space: str) -> np.ndarray:
+        """Fingerprints (N, D) in `space`: "embedding" (the fused head's input) or "input" (standardised)."""
+        if not isinstance(self.model, SisModel) or space not in SPACES[1:]:
+            raise ValueError(f"{self.kind}: no fingerprint space {space!r} (SiS only; one of {SPACES[1:]})")
+        X, mask = _check_inputs(X, mask, None, "X", self.model.n_sensors, self.model.f)
+        out, step = [], self.config.eval_batch_size
+        self.model.eval()
+        with torch.no_grad():
+            for a in range(0, len(X), step):
+                x, m = torch.from_numpy(X[a:a + step]), torch.from_numpy(mask[a:a + step])
+                f = self.model.embedding(x, m) if space == "embedding" else self.model._standardise(x, m)
+                out.append(f.reshape(len(x), -1).numpy())
+        return np.concatenate(out) if out else np.zeros((0, 1), np.float32)
+
+    def memory_index(self) -> FingerprintMemory:
+        if self._memory_index is None:
+            m = self.memory
+            self._memory_index = FingerprintMemory(self.features(m["X"], m["mask"], m["space"]), m["y"])
+        return self._memory_index
+
+    def attach_memory(self, X: np.ndarray, mask: np.ndarray, y: np.ndarray, space: str, k: int, t: float) -> None:
+        """Keep (X, mask, y) as the fingerprint memory, blended with threshold t (0: regression only)."""
+        X, mask, y = _check_inputs(X, mask, y, "memory", self.model.n_sensors, self.model.f)
+        self.memory = {"space": space, "k": int(k), "t": float(t), "X": X, "mask": mask, "y": y}
+        self._memory_index = None
 
     def predict_per_sensor(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """SiS per-sensor positions (N, S, 3) (rows of absent sensors are meaningless)."""
@@ -231,14 +266,17 @@ def _val_errors(trained: Trained, X_val, mask_val, y_val) -> tuple[float, float]
     return float(np.sqrt(np.mean(e**2))), float(np.mean(e))
 
 
-def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConfig | None = None) -> Trained:
-    """Train `kind` on (X, mask, y); choose the best epoch on the caller's validation split (from training data)."""
-    config = config or TrainConfig()
+def run_length(n: int, config: TrainConfig) -> tuple[int, int]:
+    """(steps per epoch, epochs) for n training rows: `epochs`, or more when that is under `min_steps` steps."""
+    per_epoch = max(1, math.ceil(n / config.batch_size))
+    epochs = max(config.epochs, math.ceil(config.min_steps / per_epoch))
+    return per_epoch, min(epochs, config.max_epochs)
+
+
+def _fit(kind: str, X, mask, y, val: tuple | None, config: TrainConfig, total_steps: int | None = None) -> Trained:
+    """One training run. With `val`, the best evaluation (val RMSE) is kept and early stopping watches it;
+    without, exactly `total_steps` optimiser steps (a refit of a length chosen on validation)."""
     family, _ = parse_kind(kind)
-    X, mask, y = _check_inputs(X, mask, y, "train")
-    X_val, mask_val, y_val = _check_inputs(X_val, mask_val, y_val, "validation", X.shape[1], X.shape[2])
-    if len(X) == 0 or len(X_val) == 0:
-        raise ValueError(f"train_model: empty split (train {len(X)}, validation {len(X_val)})")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model = make_model(kind, X.shape[1], X.shape[2], config.f_h, config.hidden, config.fusion)
@@ -247,26 +285,34 @@ def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConf
     trained = Trained(kind=kind, model=model, config=config, n_train=len(X))
 
     optimizer = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr)
-    steps_per_epoch = math.ceil(len(X) / config.batch_size)
-    scheduler = _scheduler(optimizer, config, steps_per_epoch * config.epochs)
+    steps_per_epoch, epochs = run_length(len(X), config)
+    if total_steps is not None:
+        epochs = math.ceil(total_steps / steps_per_epoch)
+    total = total_steps or steps_per_epoch * epochs
+    scheduler = _scheduler(optimizer, config, total)
     share_rank = rng.random(len(X))
     X_t, y_t = torch.from_numpy(X), torch.from_numpy(y)
+    # At most ~40 validations per run (each epoch on large sets; every few epochs on small ones).
+    eval_every = max(1, round(epochs / 40))
 
-    best_rmse, best_state, stale = math.inf, copy.deepcopy(model.state_dict()), 0
+    best_rmse, best_state, best_step = math.inf, copy.deepcopy(model.state_dict()), 0
     # One-cycle peaks at 30 % of the run; while the rate is high the validation error wanders (a seed stopped at
-    # epoch 7 of 16 and lost 0.4 m), so patience only counts epochs from 60 % on, in the annealing phase.
-    min_epochs = math.ceil(0.6 * config.epochs) if config.schedule == "onecycle" else 0
-    start = time.perf_counter()
-    bar = tqdm(range(config.epochs), desc=kind, disable=not config.progress, leave=False)
+    # 7 of 16 epochs and lost 0.4 m), so early stopping only acts from 60 % of the run on, in the annealing phase.
+    min_step = math.ceil(0.6 * total) if config.schedule == "onecycle" else 0
+    start, step = time.perf_counter(), 0
+    bar = tqdm(range(epochs), desc=kind, disable=not config.progress, leave=False)
     for epoch in bar:
         model.train()
-        order, total, rows = rng.permutation(len(X)), 0.0, 0
+        order, loss_sum, rows = rng.permutation(len(X)), 0.0, 0
         for b in range(steps_per_epoch):
+            if step >= total:
+                break
             idx = order[b * config.batch_size:(b + 1) * config.batch_size]
             batch_mask = mask[idx]
             if is_sis:
                 idx = share_task(idx, share_rank, rng, config)
                 batch_mask = moddrop(mask[idx], rng, config.moddrop_prob)
+            step += 1
             if len(idx) < 2:  # BatchNorm needs two rows; a lone trailing row is simply skipped
                 continue
             xb, mb, yb = X_t[idx], torch.from_numpy(batch_mask), y_t[idx]
@@ -284,26 +330,88 @@ def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConf
             optimizer.step()
             if scheduler is not None:
                 scheduler.step()
-            total, rows = total + loss.item() * len(idx), rows + len(idx)
-        val_rmse, val_mean = _val_errors(trained, X_val, mask_val, y_val)
+            loss_sum, rows = loss_sum + loss.item() * len(idx), rows + len(idx)
+        if val is None or ((epoch + 1) % eval_every and epoch != epochs - 1):
+            continue
+        val_rmse, val_mean = _val_errors(trained, *val)
         weights = trained.sensor_weights()
         trained.history.append({
-            "epoch": epoch, "train_loss": total / max(rows, 1), "val_rmse_m": val_rmse, "val_mean_error_m": val_mean,
-            "lr": optimizer.param_groups[0]["lr"], "seconds": time.perf_counter() - start,
+            "epoch": epoch, "step": step, "train_loss": loss_sum / max(rows, 1), "val_rmse_m": val_rmse,
+            "val_mean_error_m": val_mean, "lr": optimizer.param_groups[0]["lr"],
+            "seconds": time.perf_counter() - start,
             "sensor_weights": None if weights is None else [float(w) for w in weights],
         })
-        bar.set_postfix(loss=f"{total / max(rows, 1):.4f}", val_rmse=f"{val_rmse:.3f}")
+        bar.set_postfix(loss=f"{loss_sum / max(rows, 1):.4f}", val_rmse=f"{val_rmse:.3f}")
         if val_rmse < best_rmse:
-            best_rmse, best_state, stale, trained.best_epoch = val_rmse, copy.deepcopy(model.state_dict()), 0, epoch
-        elif epoch >= min_epochs:
-            stale += 1
-            if config.patience is not None and stale >= config.patience:
-                break
+            best_rmse, best_state, best_step, trained.best_epoch = val_rmse, copy.deepcopy(model.state_dict()), \
+                step, epoch
+        elif (config.patience_steps is not None and step > min_step
+              and step - best_step >= config.patience_steps):
+            break
     bar.close()
-    model.load_state_dict(best_state)
+    if val is not None:
+        model.load_state_dict(best_state)
+    else:
+        trained.best_epoch, best_step = epochs - 1, step
     model.eval()
+    trained.best_step, trained.steps_run = best_step, step
     trained.wall_time_s = time.perf_counter() - start
     return trained
+
+
+def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConfig | None = None) -> Trained:
+    """Train `kind` on (X, mask, y); choose the best step on the caller's validation split (from training data).
+
+    With `config.refit`, a fresh model then trains on training + validation for the chosen number of steps
+    (small sets cannot spare the validation samples); its history is the choosing run's."""
+    config = config or TrainConfig()
+    X, mask, y = _check_inputs(X, mask, y, "train")
+    X_val, mask_val, y_val = _check_inputs(X_val, mask_val, y_val, "validation", X.shape[1], X.shape[2])
+    if len(X) == 0 or len(X_val) == 0:
+        raise ValueError(f"train_model: empty split (train {len(X)}, validation {len(X_val)})")
+    chosen = _fit(kind, X, mask, y, (X_val, mask_val, y_val), config)
+    if not config.refit:
+        return chosen
+    return refit(chosen, np.concatenate([X, X_val]), np.concatenate([mask, mask_val]),
+                 np.concatenate([y, y_val]), chosen.best_step)
+
+
+def refit(chosen: Trained, X, mask, y, steps: int) -> Trained:
+    """A fresh model of chosen's kind and settings trained on (X, mask, y) for `steps` optimiser steps."""
+    final = _fit(chosen.kind, X, mask, y, None, chosen.config, max(1, steps))
+    final.history, final.best_epoch = chosen.history, chosen.best_epoch
+    final.meta["refit"] = {"steps": final.steps_run, "n_train": len(X), "chosen_on_n": chosen.n_train}
+    return final
+
+
+def train_model_cv(kind: str, X, mask, y, folds: list[np.ndarray], config: TrainConfig | None = None
+                   ) -> tuple[Trained, list[Trained]]:
+    """k-fold choice of the training length, then a refit on every row: (final model, fold models).
+
+    Fold j trains on the rows outside folds[j] and is validated on folds[j] (cut by the caller by capture or
+    time block); the chosen length is the step with the lowest mean validation RMSE over the folds (each
+    fold's curve held constant between its evaluations). The fold models (each at its own best step) let the
+    caller choose further settings on out-of-fold predictions."""
+    config = config or TrainConfig()
+    X, mask, y = _check_inputs(X, mask, y, "train")
+    models = []
+    for held in folds:
+        inside = np.setdiff1d(np.arange(len(X)), held)
+        if len(inside) == 0 or len(held) == 0:
+            raise ValueError(f"train_model_cv: empty fold ({len(inside)} train, {len(held)} validation rows)")
+        models.append(_fit(kind, X[inside], mask[inside], y[inside], (X[held], mask[held], y[held]),
+                           replace(config, patience_steps=None)))
+    grid = np.unique(np.concatenate([[h["step"] for h in m.history] for m in models]))
+    curves = []
+    for m in models:
+        steps, rmse = np.array([h["step"] for h in m.history]), np.array([h["val_rmse_m"] for h in m.history])
+        curves.append(rmse[np.clip(np.searchsorted(steps, grid, side="right") - 1, 0, len(steps) - 1)])
+    mean_curve = np.mean(curves, axis=0)
+    best = int(grid[int(np.argmin(mean_curve))])
+    final = refit(models[0], X, mask, y, best)
+    final.history = [{"step": int(s), "val_rmse_m": float(v)} for s, v in zip(grid, mean_curve, strict=True)]
+    final.meta["refit"].update(folds=len(folds), chosen_steps=best)
+    return final, models
 
 
 def save_checkpoint(trained: Trained, path: str | os.PathLike) -> Path:

@@ -26,7 +26,7 @@ def sessions(tmp_path_factory):
 def tiny() -> EvalSettings:
     return EvalSettings(models=("sis-mobilenet", "single-task", "loclite", "sslul", "knn"), seeds=2,
                         max_train=600, max_test=300, side_max_train=300, jobs=2,  # through the worker pool
-                        train_config=TrainConfig(epochs=2, patience=None, progress=False, batch_size=128),
+                        train_config=TrainConfig(epochs=2, min_steps=0, patience_steps=None, progress=False, batch_size=128),
                         baseline_kwargs={"loclite": {"epochs": 3, "max_gp_points": 200, "gp_hyper_points": 100},
                                          "sslul": {"pretrain_epochs": 2, "finetune_epochs": 2}})
 

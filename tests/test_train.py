@@ -6,15 +6,16 @@ import numpy as np
 import pytest
 import torch
 
+from localization.models.factory import parse_kind
 from localization.train import (
     CheckpointError,
     TrainConfig,
     load_checkpoint,
     moddrop,
-    parse_kind,
     save_checkpoint,
     share_task,
     train_model,
+    train_model_cv,
 )
 
 torch.set_num_threads(1)
@@ -34,7 +35,7 @@ def synthetic(n: int, seed: int, noise_sensor: int | None = NOISE_SENSOR):
     return X.astype(np.float32), np.ones((n, 3), bool), y
 
 
-TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience=None, progress=False,
+TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience_steps=None, min_steps=0, progress=False,
                    moddrop_prob=0.5, gain_jitter_db=0.0)  # many subsets shown: the noise sensor's weight moves clearly
 
 
@@ -171,11 +172,11 @@ def test_single_task_trains_and_round_trips(data, tmp_path):
 
 def test_early_stopping_and_seeded_reproducibility(data):
     (X, m, y), (Xv, mv, yv) = data
-    config = dataclasses.replace(TINY, epochs=40, patience=1, lr=0.3, schedule="none")
+    config = dataclasses.replace(TINY, epochs=40, patience_steps=2, lr=0.3, schedule="none")  # 2 steps = 1 epoch
     a = train_model("sis-inception", X[:64], m[:64], y[:64], Xv, mv, yv, config)
     assert len(a.history) < 40 and a.best_epoch == len(a.history) - 2
     # One-cycle: no stop while the rate is high (before 60 % of the epochs), however bad validation looks.
-    cycle = dataclasses.replace(TINY, epochs=10, patience=1, lr=0.3, schedule="onecycle")
+    cycle = dataclasses.replace(TINY, epochs=10, patience_steps=2, lr=0.3, schedule="onecycle")
     c = train_model("sis-inception", X[:64], m[:64], y[:64], Xv, mv, yv, cycle)
     vals = [h["val_rmse_m"] for h in c.history]
     assert any(vals[e] >= min(vals[:e]) for e in range(1, 5))  # patience 1 alone would have stopped early
@@ -188,9 +189,9 @@ def test_early_stopping_and_seeded_reproducibility(data):
 
 def test_presets_and_bad_input():
     paper = TrainConfig.paper()
-    assert (paper.lr, paper.batch_size, paper.epochs, paper.patience) == (1e-4, 32, 400, None)
+    assert (paper.lr, paper.batch_size, paper.epochs, paper.patience_steps) == (1e-4, 32, 400, None)
     fast = TrainConfig.fast()
-    assert fast.schedule in ("onecycle", "cosine") and fast.patience is not None and fast.batch_size > 32
+    assert fast.schedule in ("onecycle", "cosine") and fast.patience_steps is not None and fast.batch_size > 32
     assert parse_kind("single-task-inception") == ("single-task", "inception")
     with pytest.raises(ValueError, match="sis-vgg"):
         parse_kind("sis-vgg")
@@ -203,3 +204,30 @@ def test_presets_and_bad_input():
     m_bad[3] = False
     with pytest.raises(ValueError, match="row 3"):
         train_model("sis-resnet", X, m_bad, y, X, m, y, TINY)
+
+
+def test_small_sets_train_for_a_minimum_number_of_steps_and_refit(data):
+    """The run is sized in optimiser steps (the epochs grow as the data shrinks); refit keeps the chosen length."""
+    (X, m, y), (Xv, mv, yv) = data
+    config = dataclasses.replace(TINY, epochs=2, min_steps=40, patience_steps=None)
+    small = train_model("sis-resnet", X[:64], m[:64], y[:64], Xv, mv, yv, config)
+    assert small.steps_run == 40 and len(small.history) >= 2  # 2 steps per epoch: 20 epochs, not 2
+    large = train_model("sis-resnet", X, m, y, Xv, mv, yv, config)
+    assert large.steps_run == 40  # 8 steps per epoch: min_steps still rules (5 epochs, not 2)
+    refitted = train_model("sis-resnet", X[:64], m[:64], y[:64], Xv, mv, yv, dataclasses.replace(config, refit=True))
+    assert refitted.n_train == 64 + len(Xv) and refitted.meta["refit"]["steps"] == small.best_step
+    assert refitted.history == small.history
+    with pytest.raises(ValueError, match="min_steps"):
+        TrainConfig(min_steps=-1)
+
+
+def test_cross_validation_chooses_the_length_and_refits_on_everything(data):
+    (X, m, y), _ = data
+    folds = [np.arange(0, 96), np.arange(96, 192), np.arange(192, 256)]
+    config = dataclasses.replace(TINY, epochs=3, min_steps=0)
+    final, models = train_model_cv("sis-resnet", X, m, y, folds, config)
+    assert len(models) == 3 and all(mm.n_train == 256 - len(f) for mm, f in zip(models, folds, strict=True))
+    chosen = final.meta["refit"]["chosen_steps"]
+    curve = {h["step"]: h["val_rmse_m"] for h in final.history}
+    assert curve[chosen] == min(curve.values()) and final.n_train == 256
+    assert final.steps_run == chosen

@@ -66,20 +66,30 @@ class SensorStandardizer:
         return Z.reshape(len(X), -1).astype(np.float32)
 
 
+DISTANCES = ("amplitude", "db")
+
+
 class KnnFingerprint:
     """Weighted kNN fingerprinting on standardised amplitudes (inverse-distance weights).
 
-    A query's distance uses only the sensors it has: for each mask pattern in the query batch, a
-    neighbour index over those columns (cached). A query with no sensor gets the training mean.
+    distance "amplitude" compares standardised amplitudes, "db" standardised 20 log10(1 + amplitude) (gentler
+    on the strong subcarriers). A query's distance uses only the sensors it has: for each mask pattern in the
+    query batch, a neighbour index over those columns (cached). A query with no sensor gets the training mean.
     """
 
-    def __init__(self, k: int = 5, eps: float = 1e-6):
+    def __init__(self, k: int = 5, eps: float = 1e-6, distance: str = "amplitude"):
         if k < 1:
             raise ValueError(f"KnnFingerprint: k must be >= 1, got {k}")
-        self.k, self.eps, self.name = k, eps, f"knn{k}"
+        if distance not in DISTANCES:
+            raise ValueError(f"KnnFingerprint: distance must be one of {DISTANCES}, got {distance!r}")
+        self.k, self.eps, self.distance, self.name = k, eps, distance, f"knn{k}"
+
+    def _features(self, X: np.ndarray) -> np.ndarray:
+        return 20.0 * np.log10(1.0 + np.maximum(X, 0.0)) if self.distance == "db" else X
 
     def fit(self, X, mask, y, X_val=None, mask_val=None, y_val=None, seed: int = 0) -> KnnFingerprint:
         X, mask, y = check_inputs(X, mask, y)
+        X = self._features(X)
         self.scaler = SensorStandardizer().fit(X, mask)
         self.Z, self.y, self._index = self.scaler.transform(X, mask), y.astype(np.float64), {}
         return self
@@ -92,9 +102,13 @@ class KnnFingerprint:
         return self._index[pattern]
 
     def predict(self, X, mask=None) -> np.ndarray:
+        return self.predict_each_k(X, mask, (self.k,))[self.k]
+
+    def predict_each_k(self, X, mask, ks: tuple[int, ...]) -> dict[int, np.ndarray]:
+        """Predictions for several k <= self.k from one neighbour search (for choosing k)."""
         X, mask, _ = check_inputs(X, mask)
-        Z = self.scaler.transform(X, mask)
-        out = np.tile(self.y.mean(axis=0), (len(X), 1))
+        Z = self.scaler.transform(self._features(X), mask)
+        out = {k: np.tile(self.y.mean(axis=0), (len(X), 1)) for k in ks}
         patterns, inverse = np.unique(mask, axis=0, return_inverse=True)
         for p, pattern in enumerate(patterns):  # at most 2^S patterns
             if not pattern.any():
@@ -103,8 +117,10 @@ class KnnFingerprint:
             index, cols = self._neighbours(tuple(bool(v) for v in pattern))
             dist, idx = index.kneighbors(Z[rows][:, cols])
             w = 1.0 / (dist + self.eps)
-            out[rows] = (w[:, :, None] * self.y[idx]).sum(axis=1) / w.sum(axis=1, keepdims=True)
-        return out.astype(np.float32)
+            for k in ks:
+                wk = w[:, :k]
+                out[k][rows] = (wk[:, :, None] * self.y[idx[:, :k]]).sum(axis=1) / wk.sum(axis=1, keepdims=True)
+        return {k: v.astype(np.float32) for k, v in out.items()}
 
 
 @contextmanager

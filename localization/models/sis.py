@@ -146,6 +146,13 @@ class SisModel(_Normalised):
         """Return (fused (B, 3), per_sensor (B, S, 3)) in metres."""
         h = self.features(x, mask)
         per_sensor = self._to_metres(self.sensor_head(h))
+        return self._to_metres(self.fused_head(self._pool(h, mask))), per_sensor
+
+    def embedding(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The fused head's input (B, S * f_h or f_h): the learned fingerprint that retrieval compares."""
+        return self._pool(self.features(x, mask), mask)
+
+    def _pool(self, h: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         gate = self.sensor_weights() * mask.to(h.dtype)  # (B, S)
         if self.fusion == "concat":  # keep each sensor's slot: a missing one shows the learned null feature
             present = mask.to(h.dtype)[:, :, None]
@@ -154,8 +161,7 @@ class SisModel(_Normalised):
         else:
             denominator = 1.0 + gate.sum(dim=1, keepdim=True)  # the null slot has fixed weight 1
             pooled = (self.null_feature + torch.einsum("bs,bsh->bh", gate, h)) / denominator
-        fused = self._to_metres(self.fused_head(pooled))
-        return fused, per_sensor
+        return pooled
 
 
 class SingleTaskModel(_Normalised):
