@@ -20,8 +20,9 @@ import numpy as np
 import torch
 
 from collector.grid import load_grid
+from localization.checkpoint import save_checkpoint
 from localization.live import run_live, world_samples
-from localization.train import TrainConfig, save_checkpoint, train_model
+from localization.train import TrainConfig, train_model
 
 GRID = Path(__file__).resolve().parent.parent / "grids" / "quick.yaml"
 SQUARE = np.array([[3.0, 3.0, 1.2], [3.6, 3.0, 1.2], [3.6, 3.6, 1.2], [3.0, 3.6, 1.2]])

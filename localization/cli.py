@@ -1,7 +1,7 @@
 """`localize`: train, evaluate and serve CSI localization models on CiUAV recordings.
 
     localize evaluate [--train RUN_DIR...] [--test RUN_DIR...] [--models NAME,...] [--seeds N] [--out REPORT_DIR]
-    localize train [--train RUN_DIR...] [--model NAME] --out MODEL_FILE
+    localize train [--train RUN_DIR...] [--model NAME|auto] --out MODEL_FILE
     localize predict --model MODEL_FILE --runs RUN_DIR... --out PREDICTIONS.csv
     localize live --model MODEL_FILE [--duration SECONDS]
     localize import npy --data D.npy --labels L.npy --out RUN_DIR
@@ -16,19 +16,21 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 
 from collector.recording import META_NAME, RecordingError
-from localization.dataset import DatasetSettings, load_dataset
 from localization import zoo
-from localization.train import CheckpointError
+from localization.checkpoint import CheckpointError
+from localization.dataset import DatasetSettings, load_dataset
 
 RECORDINGS = Path("recordings")
+CV_BELOW = 3000  # samples: smaller training sets are validated by k-fold CV and refitted on everything
 
 
 def find_runs(root: Path = RECORDINGS) -> list[Path]:
@@ -53,15 +55,31 @@ def _runs_or_default(runs: list[Path] | None, what: str) -> list[Path]:
     return found
 
 
+def _check_runs(runs: list[Path], what: str) -> list[Path]:
+    """Every path must be a run folder (one with meta.json): a clear one-line error otherwise."""
+    for run in runs:
+        if not run.is_dir():
+            raise SystemExit(f"localize {what}: {run}: no such run folder")
+        if not (run / META_NAME).is_file():
+            raise SystemExit(f"localize {what}: {run}: not a run folder (no {META_NAME}; runs are made by "
+                             "collect, localize simulate or localize import)")
+    return runs
+
+
 def cmd_evaluate(a: argparse.Namespace) -> int:
-    from localization.evaluate import EvalSettings, default_jobs, run_experiments, write_report
+    from localization.evaluate import EXPERIMENTS, EvalSettings, default_jobs, run_experiments, write_report
     from localization.train import TrainConfig
 
-    train = _runs_or_default(a.train, "evaluate")
+    train = _check_runs(_runs_or_default(a.train, "evaluate"), "evaluate")
+    test = _check_runs(a.test, "evaluate") if a.test else None
     models = tuple(m.strip() for m in a.models.split(",")) if a.models else zoo.ALL_MODELS
     for m in models:
         zoo.make(m)  # unknown names fail now, not after an hour of training
-    exps = tuple(a.experiments.split(",")) if a.experiments else EvalSettings.experiments
+    exps = tuple(e.strip() for e in a.experiments.split(",")) if a.experiments else EvalSettings.experiments
+    unknown = [e for e in exps if e not in EXPERIMENTS]
+    if unknown:
+        raise SystemExit(f"localize evaluate: --experiments: unknown {', '.join(unknown)}; known: "
+                         f"{', '.join(EXPERIMENTS)}")
     s = EvalSettings(models=models, seeds=a.seeds, experiments=exps,
                      max_train=None if a.full else a.max_train, max_test=None if a.full else a.max_test,
                      side_seeds=a.side_seeds, jobs=a.jobs or default_jobs())
@@ -70,49 +88,83 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     if a.full:
         s.side_max_train = None
     t0 = time.perf_counter()
-    results = run_experiments(train, a.test, s, log=lambda m: print(m, flush=True))
+    results = run_experiments(train, test, s, log=lambda m: print(m, flush=True))
     report = write_report(results, a.out)
     print(f"report: {report} ({time.perf_counter() - t0:.0f} s)")
     return 0
 
 
 def cmd_train(a: argparse.Namespace) -> int:
-    from localization.splits import validation_split
-    from localization.train import TrainConfig, save_checkpoint, train_model
+    from localization.checkpoint import save_checkpoint
+    from localization.splits import cv_folds, validation_split
+    from localization.train import TrainConfig
 
-    if a.model not in zoo.NEURAL and zoo.ALIASES.get(a.model) not in zoo.NEURAL:
-        raise SystemExit(f"localize train: --model {a.model!r}: only neural models can be saved "
-                         f"({', '.join(zoo.NEURAL)}); `localize evaluate --models` runs the others")
-    runs = _runs_or_default(a.train, "train")
+    candidates = _train_candidates(a.model)
+    runs = _check_runs(_runs_or_default(a.train, "train"), "train")
     settings = DatasetSettings()
     ds = load_dataset(runs, settings)
     if len(ds) == 0:
         raise SystemExit(f"localize train: no samples in {', '.join(map(str, runs))}")
-    tr, va = validation_split(ds, np.arange(len(ds)))
-    cfg = TrainConfig.paper(seed=a.seed) if a.paper else TrainConfig(seed=a.seed)
+    cfg = TrainConfig.paper(seed=a.seed) if a.paper else TrainConfig(seed=a.seed, progress=sys.stderr.isatty())
     if a.epochs:
-        cfg = TrainConfig(**{**asdict(cfg), "epochs": a.epochs})
-    kind = zoo.ALIASES.get(a.model, a.model)
-    trained = train_model(kind, ds.X[tr], ds.mask[tr], ds.y[tr], ds.X[va], ds.mask[va], ds.y[va], cfg)
-    trained.meta = {"sensor_ids": list(ds.sensor_ids), "subcarriers": list(ds.subcarriers),
-                    "preprocess": asdict(settings.preprocess), "train_runs": [str(r) for r in runs],
-                    "rate_hz": float(ds.info.get("rate_hz", 50.0)), "n_val": int(len(va))}
+        cfg = replace(cfg, epochs=a.epochs, min_steps=0)
+    small = len(ds) < CV_BELOW
+    scored = []
+    for kind in candidates:
+        model = zoo.NeuralModel(kind, replace(cfg, refit=small))
+        if small:  # k-fold CV chooses, then a refit on every sample
+            model.fit(ds.X, ds.mask, ds.y, seed=a.seed, groups=ds.session, folds=cv_folds(ds, np.arange(len(ds))))
+        else:
+            tr, va = validation_split(ds, np.arange(len(ds)))
+            model.fit(ds.X[tr], ds.mask[tr], ds.y[tr], ds.X[va], ds.mask[va], ds.y[va], seed=a.seed,
+                      groups=ds.session[tr], val_groups=ds.session[va])
+        scored.append((_validation_score(model.trained), kind, model))
+        print(f"{kind}: validation mean error {scored[-1][0]:.3f} m; chosen: {model.chosen}", flush=True)
+    score, kind, model = min(scored, key=lambda c: c[0])
+    trained = model.trained
+    trained.meta.update({"sensor_ids": list(ds.sensor_ids), "subcarriers": list(ds.subcarriers),
+                         "preprocess": asdict(settings.preprocess), "train_runs": [str(r) for r in runs],
+                         "rate_hz": float(ds.info.get("rate_hz", 50.0)), "chosen": model.chosen,
+                         "validation_mean_error_m": score})
     path = save_checkpoint(trained, a.out)
     weights = trained.sensor_weights()
-    print(f"model {kind} trained on {len(tr)} samples ({trained.wall_time_s:.0f} s, best epoch {trained.best_epoch}), "
-          f"saved to {path}" + (f"; sensor weights {np.round(weights, 3).tolist()}" if weights is not None else ""))
+    why = f" (lowest validation mean error of {', '.join(candidates)})" if len(candidates) > 1 else ""
+    print(f"model {kind}{why} trained on {trained.n_train} samples ({trained.wall_time_s:.0f} s), saved to {path}"
+          + (f"; sensor weights {np.round(weights, 3).tolist()}" if weights is not None else ""))
     return 0
 
 
+def _train_candidates(name: str) -> list[str]:
+    if name == "auto":
+        return [k for k in zoo.NEURAL if k.startswith("sis-")]
+    zoo.make(name)  # an unknown name lists the known ones
+    kind = zoo.ALIASES.get(name, name)
+    if kind not in zoo.NEURAL:
+        raise SystemExit(f"localize train: --model {name!r}: only neural models can be saved "
+                         f"({', '.join(zoo.NEURAL)}, or auto); `localize evaluate --models` runs the others")
+    return [kind]
+
+
+def _validation_score(trained) -> float:
+    """The out-of-sample validation mean error the choices were made on (memory blend, else best epoch)."""
+    choice = trained.meta.get("memory_choice")
+    if choice:
+        return float(choice["val_mean_error_m"])
+    return float(min((h.get("val_mean_error_m", h["val_rmse_m"]) for h in trained.history), default=math.inf))
+
+
 def cmd_predict(a: argparse.Namespace) -> int:
+    from localization.checkpoint import load_checkpoint
     from localization.metrics import localization_metrics
     from localization.signal import Preprocess
-    from localization.train import load_checkpoint
 
     trained = load_checkpoint(a.model)
+    runs = _check_runs(a.runs, "predict")
     pre = Preprocess(**trained.meta.get("preprocess", {}))
     settings = DatasetSettings(preprocess=pre, sensors=tuple(trained.meta.get("sensor_ids", [])) or None)
-    ds = load_dataset(a.runs, settings)
+    ds = load_dataset(runs, settings)
+    if len(ds) == 0:
+        raise SystemExit(f"localize predict: no samples in {', '.join(map(str, runs))}")
     pred = trained.predict(ds.X, ds.mask)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     with open(a.out, "w") as f:
@@ -151,9 +203,16 @@ def cmd_import(a: argparse.Namespace) -> int:
             raise SystemExit(f"localize import esp-csi: --position must be X,Y,Z in metres, "
                              f"got {a.position!r}") from None
         run = importers.import_esp_csi(a.files, pos, a.out, sensor=a.sensor, session=a.session)
-    print(importers.imported_summary(run))
-    print(run)
+    print(_import_summary(importers.imported_summary(run), run))
     return 0
+
+
+def _import_summary(counts: dict[int, dict[int, int]], run: Path) -> str:
+    """One line: samples, points, sensors and frames per point (min / median / max)."""
+    sensors = sorted({s for per in counts.values() for s in per})
+    per_point = np.array([max(per.values()) for per in counts.values()] or [0])
+    return (f"imported {int(per_point.sum())} samples at {len(counts)} points, sensors {sensors}, frames per point "
+            f"and sensor min {per_point.min()} / median {np.median(per_point):g} / max {per_point.max()}: {run}")
 
 
 def cmd_simulate(a: argparse.Namespace) -> int:
@@ -166,8 +225,9 @@ def cmd_simulate(a: argparse.Namespace) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="localize", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    first, _, rest = __doc__.partition("\n")
+    p = argparse.ArgumentParser(prog="localize", description=first.replace("`", ""),
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=rest.strip("\n"))
     sub = p.add_subparsers(dest="command", required=True)
 
     e = sub.add_parser("evaluate", help="run the paper's experiments and write a report folder")
@@ -188,7 +248,9 @@ def parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train one neural model and save a checkpoint")
     t.add_argument("--train", type=Path, nargs="+", help="training runs (default: every run under recordings/)")
-    t.add_argument("--model", default="sis-mobilenet", help="sis-mobilenet (default), sis-resnet, sis-inception, ...")
+    t.add_argument("--model", default="sis-mobilenet",
+                   help="sis-mobilenet (default), sis-resnet, sis-inception, single-task-<backbone>, or auto "
+                        "(every SiS backbone, the lowest validation error is kept)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--paper", action="store_true", help="the paper's training preset")
     t.add_argument("--epochs", type=int, help="override the preset's number of epochs")
@@ -246,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     except (RecordingError, CheckpointError) as e:
         print(f"localize: error: {e}", file=sys.stderr)
         return 2
-    except ValueError as e:
+    except (ValueError, OSError) as e:  # OSError: a file or folder that cannot be read or written
         print(f"localize: error: {e}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `localize live ... | head`: the reader left, nothing to report

@@ -25,7 +25,7 @@ from collector.csi.frame import LLTF_SUBCARRIERS
 from collector.recording import Frames, read_runs
 from localization.signal import Preprocess, preprocess_stream
 
-DATASET_VERSION = 1
+DATASET_VERSION = 2  # 2: info carries rate_hz
 
 
 @dataclass(frozen=True)
@@ -171,6 +171,7 @@ def build_dataset(frames: Frames, settings: DatasetSettings = DatasetSettings())
         "dac_note": "no gains in the data: DAC off" if dac_modes == {"off"} and settings.preprocess.dac != "off"
         else "", "missing_sensor_share": float(1.0 - ds.mask.mean()),
         "settings": json.loads(settings.key()),
+        "rate_hz": float(np.median(rates)),  # the capture rate (frames per second per sensor)
     }
     return ds
 

@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
+from localization import zoo
 from localization.dataset import Dataset, DatasetSettings, load_dataset
 from localization.metrics import cdf, errors, localization_metrics
-from localization import zoo
 from localization.signal import Preprocess
 from localization.smalldata import SmallSetSpec, import_small_set
 from localization.splits import Split, by_points, cv_folds, default_split, subsample, validation_split
@@ -74,6 +74,15 @@ class Data:
     test: Dataset
     note: str
     folds: list[np.ndarray] | None = None  # small sets: CV folds over `train` (which then holds every row)
+
+
+def _used(data: Data) -> dict:
+    """The runs and sessions each side of the split really used (a session split cuts one folder list)."""
+    def side(ds: Dataset) -> tuple[list[str], list[int]]:
+        return sorted({ds.run_dirs[i] for i in np.unique(ds.run)}), sorted(int(v) for v in np.unique(ds.session))
+    (tr_runs, tr_sessions), (te_runs, te_sessions) = side(data.train), side(data.test)
+    return {"used_train_runs": tr_runs, "train_sessions": tr_sessions, "used_test_runs": te_runs,
+            "test_sessions": te_sessions}
 
 
 def _cap(idx: np.ndarray, n: int | None, seed: int) -> np.ndarray:
@@ -231,7 +240,8 @@ def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Ev
     results["data"] = {"note": base.note, "n_train": len(base.train), "n_val": len(base.val),
                        "n_test": len(base.test), "sensor_ids": list(base.train.sensor_ids),
                        "dac": base.train.info.get("dac_applied"), "dac_note": base.train.info.get("dac_note", ""),
-                       "train_runs": [str(p) for p in train_runs], "test_runs": [str(p) for p in test_runs or []]}
+                       "train_runs": [str(p) for p in train_runs], "test_runs": [str(p) for p in test_runs or []],
+                       **_used(base)}
     log(f"data: {base.note}")
     curves: dict = {}
     side = range(s.side_seeds)

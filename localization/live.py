@@ -38,6 +38,7 @@ from collector.csi.frame import N_LLTF, CsiFrame
 from collector.csi.parse import parse_line
 from collector.grid import Grid, load_grid
 from collector.sensors.client import SensorClient
+from localization.checkpoint import load_checkpoint
 from localization.signal import (
     BASELINE_PACKETS,
     MAD_SCALE,
@@ -47,7 +48,7 @@ from localization.signal import (
     frame_outlier_flags,
     gain_baseline,
 )
-from localization.train import Trained, load_checkpoint
+from localization.train import Trained
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "grids" / "5x5.yaml"
 # Burst check half-width live. A past-only window lags the energy trend of a moving drone: with training's 25

@@ -87,11 +87,13 @@ def _world_frames(grid: Grid, spec: SmallSetSpec, where: np.ndarray, times: np.n
 
     world = CsiWorld(grid, WorldSettings(seed=spec.seed, session=spec.session, **dict(spec.world)))
     out = np.zeros((len(where), len(world.sensor_ids), N_VALUES))
-    warm = np.arange(-spec.warmup_frames, 0) / 50.0  # the AGC loop settles on the point before a sample is kept
+    # Each kept frame follows a few frames at the same spot, so the AGC loop has settled on the point (in a
+    # real capture hundreds of frames precede it); one vectorised call per sensor.
+    n = spec.warmup_frames + 1
+    offsets = np.arange(-spec.warmup_frames, 1) / 50.0
     for s, sid in enumerate(world.sensor_ids):
-        for i, (p, t) in enumerate(zip(where, times, strict=True)):
-            frames = world.frames(sid, np.repeat(p[None], len(warm) + 1, axis=0), np.r_[t + warm, t], rng)
-            out[i, s] = np.abs(frames["csi"][-1, :N_VALUES])
+        frames = world.frames(sid, np.repeat(where, n, axis=0), (times[:, None] + offsets).ravel(), rng)
+        out[:, s] = np.abs(frames["csi"][n - 1::n, :N_VALUES])
     return out
 
 

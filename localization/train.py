@@ -21,13 +21,9 @@ and early stopping watches it. The test set never enters this module.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -38,13 +34,7 @@ from localization.models.factory import make_model, parse_kind
 from localization.models.memory import SPACES, FingerprintMemory, blend
 from localization.models.sis import SingleTaskModel, SisModel, sis_loss
 
-CHECKPOINT_FORMAT = "ciuav-localization-checkpoint"
-CHECKPOINT_VERSION = 1
 SCHEDULES = ("none", "onecycle", "cosine")
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint file is unreadable, truncated, or does not match the model it claims to hold."""
 
 
 @dataclass
@@ -62,7 +52,8 @@ class TrainConfig:
     weight_decay: float = 1e-4
     patience_steps: int | None = 1000  # early stopping: optimiser steps without a better validation RMSE
     refit: bool = False  # after choosing the length on validation, retrain on training + validation
-    memory: str = "embedding"  # SiS's fingerprint memory space (localization.models.memory.SPACES; "off": none)
+    # SiS's fingerprint memory (localization.models.memory): its space, or "auto" (chosen on validation), or "off"
+    memory: str = "auto"
     lambda_s: float = 0.01
     lambda_v: float = 0.1
     tau: float = 1.0
@@ -107,8 +98,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.gain_jitter_db: must be >= 0, got {self.gain_jitter_db}")
         if not 0 <= self.share_task_prob <= 1:
             raise ValueError(f"TrainConfig.share_task_prob: must be in [0, 1], got {self.share_task_prob}")
-        if self.memory not in SPACES:
-            raise ValueError(f"TrainConfig.memory: {self.memory!r} not in {SPACES}")
+        if self.memory not in (*SPACES, "auto"):
+            raise ValueError(f"TrainConfig.memory: {self.memory!r} not in {(*SPACES, 'auto')}")
         if not 0 <= self.moddrop_prob <= 1:
             raise ValueError(f"TrainConfig.moddrop_prob: must be in [0, 1], got {self.moddrop_prob}")
 
@@ -412,55 +403,3 @@ def train_model_cv(kind: str, X, mask, y, folds: list[np.ndarray], config: Train
     final.history = [{"step": int(s), "val_rmse_m": float(v)} for s, v in zip(grid, mean_curve, strict=True)]
     final.meta["refit"].update(folds=len(folds), chosen_steps=best)
     return final, models
-
-
-def save_checkpoint(trained: Trained, path: str | os.PathLike) -> Path:
-    """Write state dict + settings (plain types) with torch.save, atomically (temp file, then rename)."""
-    path = Path(path)
-    payload = {
-        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "kind": trained.kind,
-        "model_settings": dict(trained.model.settings), "config": dataclasses.asdict(trained.config),
-        "state_dict": trained.model.state_dict(), "history": trained.history, "best_epoch": trained.best_epoch,
-        "wall_time_s": trained.wall_time_s, "n_train": trained.n_train, "meta": trained.meta,
-    }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(payload, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def load_checkpoint(path: str | os.PathLike) -> Trained:
-    """Load a checkpoint written by save_checkpoint; any defect raises CheckpointError naming the file."""
-    path = Path(path)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for truncated/garbage files
-        raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} file")
-    if payload.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: version {payload.get('version')!r}, this code reads {CHECKPOINT_VERSION}")
-    try:
-        kind = payload["kind"]
-        settings = payload["model_settings"]
-        parse_kind(kind)
-        model = make_model(kind, settings["n_sensors"], settings["f"], settings["f_h"], settings["hidden"],
-                           settings.get("fusion", "mean"))
-        if settings.get("backbone") != parse_kind(kind)[1]:
-            raise ValueError(f"model_settings backbone {settings.get('backbone')!r} does not match kind {kind!r}")
-        model.load_state_dict(payload["state_dict"], strict=True)
-        config = TrainConfig(**payload["config"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"{path}: mismatched checkpoint ({type(exc).__name__}: {exc})") from exc
-    model.eval()
-    return Trained(kind=kind, model=model, config=config, history=list(payload.get("history", [])),
-                   best_epoch=int(payload.get("best_epoch", 0)), wall_time_s=float(payload.get("wall_time_s", 0.0)),
-                   n_train=int(payload.get("n_train", 0)), meta=dict(payload.get("meta", {})))

@@ -21,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from localization.models.baselines import DISTANCES, KnnFingerprint, LocLite, Sslul
-from localization.models.memory import NEIGHBOURS, FingerprintMemory, choose
+from localization.models.memory import NEIGHBOURS, SPACES, FingerprintMemory, choose
 from localization.train import TrainConfig, Trained, refit, train_model, train_model_cv
 
 NEURAL = ("sis-mobilenet", "sis-resnet", "sis-inception", "single-task-mobilenet", "single-task-resnet",
@@ -68,11 +68,14 @@ class NeuralModel:
             parts = [(chosen, np.arange(len(X)), len(X) + np.arange(len(X_val)))]
             self.chosen = f"{chosen.best_step} steps" + (", refit on train + validation" if config.refit else "")
         if space != "off":
-            choice = self._choose_memory(parts, X_all, mask_all, y_all, g_all, space)
-            final.attach_memory(X_all, mask_all, y_all, space, choice["k"], choice["t"])
+            spaces = SPACES[1:] if space == "auto" else (space,)
+            choices = [self._choose_memory(parts, X_all, mask_all, y_all, g_all, sp) for sp in spaces]
+            choice = min(choices, key=lambda c: round(c["val_mean_error_m"], 4))  # ties: the first space
+            final.attach_memory(X_all, mask_all, y_all, choice["space"], choice["k"], choice["t"])
             final.meta["memory_choice"] = choice
-            self.chosen += (f"; memory {space} k={choice['k']} t={choice['t']:g}: validation "
-                            f"{choice['val_mean_error_m']:.3f} m (regression alone {choice['val_regression_only_m']:.3f})")
+            self.chosen += (f"; memory {choice['space']} k={choice['k']} t={choice['t']:g}: validation "
+                            f"{choice['val_mean_error_m']:.3f} m (regression alone "
+                            f"{choice['val_regression_only_m']:.3f})")
         self.trained = final
         return self
 
@@ -91,7 +94,7 @@ class NeuralModel:
                 retrieved[k][0].append(r)
                 retrieved[k][1].append(d)
         cat = {k: (np.concatenate(r), np.concatenate(d)) for k, (r, d) in retrieved.items()}
-        return choose(np.concatenate(regressed), cat, np.concatenate(truth))
+        return {"space": space, **choose(np.concatenate(regressed), cat, np.concatenate(truth))}
 
     def predict(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
         if self.trained is None:
@@ -113,7 +116,8 @@ class KnnChosen:
     def fit(self, X, mask, y, X_val=None, mask_val=None, y_val=None, seed: int = 0, groups=None, val_groups=None,
             folds=None) -> KnnChosen:
         if folds is None:
-            X_all, mask_all, y_all = np.concatenate([X, X_val]), np.concatenate([mask, mask_val]), np.concatenate([y, y_val])
+            X_all, mask_all = np.concatenate([X, X_val]), np.concatenate([mask, mask_val])
+            y_all = np.concatenate([y, y_val])
             g_all = None if groups is None or val_groups is None else np.concatenate([groups, val_groups])
             if _multi(g_all):  # leave one session out: the test is a new session
                 folds = [np.flatnonzero(g_all == g) for g in np.unique(g_all)]

@@ -114,7 +114,7 @@ def test_resume_of_a_folder_that_is_not_a_run(tmp_path, capsys):
 
 def test_corrupt_checkpoints_raise_checkpoint_error(tmp_path):
     torch = pytest.importorskip("torch")
-    from localization.train import CheckpointError, load_checkpoint
+    from localization.checkpoint import CheckpointError, load_checkpoint
 
     cases = {"garbage.pt": b"\x00\x01 definitely not torch", "empty.pt": b""}
     for name, data in cases.items():

@@ -10,6 +10,7 @@ from collector.grid import load_grid
 from collector.sim.direct import simulate_run
 from localization import cli
 from localization.evaluate import EXPERIMENTS, EvalSettings, run_experiments, write_report
+from localization.smalldata import SmallSetSpec
 from localization.train import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,10 +24,15 @@ def sessions(tmp_path_factory):
     return [simulate_run(grid, out, session=s, seed=2, frames=40, name=f"s{s}") for s in range(3)]
 
 
+SMALL = SmallSetSpec(n_train=150, n_test=30, train_positions=60, test_seen=24, nx=4, ny=4)
+
+
 def tiny() -> EvalSettings:
     return EvalSettings(models=("sis-mobilenet", "single-task", "loclite", "sslul", "knn"), seeds=2,
                         max_train=600, max_test=300, side_max_train=300, jobs=2,  # through the worker pool
-                        train_config=TrainConfig(epochs=2, min_steps=0, patience_steps=None, progress=False, batch_size=128),
+                        train_config=TrainConfig(epochs=2, min_steps=0, patience_steps=None, progress=False,
+                                                 batch_size=128),
+                        small_spec=SMALL, small_models=("sis-resnet", "loclite", "knn", "knn1"),
                         baseline_kwargs={"loclite": {"epochs": 3, "max_gp_points": 200, "gp_hyper_points": 100},
                                          "sslul": {"pretrain_epochs": 2, "finetune_epochs": 2}})
 
@@ -51,11 +57,20 @@ def test_every_experiment_writes_report_and_metrics(sessions, tmp_path):
     assert {metrics["side_model"], "knn"} <= set(ex["held_out_points"]) and metrics["side_model"] == "sis-resnet"
     assert ex["train_share"]["25%"]["per_seed"][0]["n_train"] < ex["train_share"]["100%"]["per_seed"][0]["n_train"]
     assert metrics["data"]["test_runs"] and metrics["data"]["dac"] == ["absolute"]
+    small = ex["small_data"]
+    assert {"sis-resnet", "loclite", "knn", "knn1"} <= set(small) and small["knn1"]["n"] == 30
+    assert "3-fold CV" in small["sis-resnet"]["chosen"][0] and "memory" in small["sis-resnet"]["chosen"][0]
+    assert small["knn"]["chosen"][0].startswith("k=") and "24 at positions seen" in small["note"]
+    assert small["sis-resnet"]["per_seed"][0]["n_train"] == 150  # refitted on every training sample
+    assert "leave-one-session-out" in ex["models"]["knn"]["chosen"][0]
+    assert metrics["data"]["train_sessions"] == [0, 1] and metrics["data"]["test_sessions"] == [2]
     text = report.read_text()
-    for section in ("## 1. Models", "## 2. Ablation", "## 3. Training share", "## 4. Sensor", "## 5. Held-out"):
+    for section in ("## 1. Models", "## 2. Ablation", "## 3. Training share", "## 4. Sensor", "## 5. Held-out",
+                    "## 6. Small data", "chosen on validation", "Trained on session(s) 0, 1"):
         assert section in text
-    for png in ("cdf_models.png", "ablation.png", "train_share.png", "sensors.png", "held_out_points.png"):
-        assert (tmp_path / "report" / png).stat().st_size > 1000
+    for fig in ("cdf_models", "models", "ablation", "train_share", "sensors", "held_out_points", "small_data"):
+        assert (tmp_path / "report" / f"{fig}.png").stat().st_size > 1000
+        assert (tmp_path / "report" / f"{fig}.pdf").read_bytes().startswith(b"%PDF")
 
 
 def test_evaluate_without_recordings_is_a_clear_message(tmp_path, monkeypatch):

@@ -14,9 +14,10 @@ from collector.clock import SimClock
 from collector.grid import load_grid
 from collector.sim.faults import FaultPlan
 from collector.sim.world import CsiWorld, WorldSettings
+from localization.checkpoint import save_checkpoint
 from localization.live import LiveLocalizer, _Stream, run_live, world_samples
 from localization.signal import Preprocess, preprocess_stream
-from localization.train import TrainConfig, save_checkpoint, train_model
+from localization.train import TrainConfig, train_model
 
 GRID = load_grid("grids/quick.yaml")
 SQUARE = np.array([[3.0, 3.0, 1.2], [3.6, 3.0, 1.2], [3.6, 3.6, 1.2], [3.0, 3.6, 1.2]])

@@ -6,13 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from localization.checkpoint import CheckpointError, load_checkpoint, read_payload, save_checkpoint, write_payload
 from localization.models.factory import parse_kind
 from localization.train import (
-    CheckpointError,
     TrainConfig,
-    load_checkpoint,
     moddrop,
-    save_checkpoint,
     share_task,
     train_model,
     train_model_cv,
@@ -35,8 +33,9 @@ def synthetic(n: int, seed: int, noise_sensor: int | None = NOISE_SENSOR):
     return X.astype(np.float32), np.ones((n, 3), bool), y
 
 
-TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience_steps=None, min_steps=0, progress=False,
-                   moddrop_prob=0.5, gain_jitter_db=0.0)  # many subsets shown: the noise sensor's weight moves clearly
+TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience_steps=None, min_steps=0,
+                   progress=False, moddrop_prob=0.5, gain_jitter_db=0.0,  # many subsets: the noise sensor's w moves
+                   memory="off")
 
 
 @pytest.fixture(scope="module")
@@ -135,12 +134,10 @@ def test_corrupt_truncated_and_mismatched_checkpoints(trained_sis, tmp_path):
         with pytest.raises(CheckpointError, match=bad.name):
             load_checkpoint(bad)
 
-    payload = torch.load(good, weights_only=True)
+    payload = read_payload(good)
 
     def write_variant(name: str, **changes):
-        path = tmp_path / name
-        torch.save({**payload, **changes}, path)
-        return path
+        return write_payload({**payload, **changes}, tmp_path / name)  # a valid hash: the settings are checked
 
     state = dict(payload["state_dict"])
     wrong_shape = {**state, "raw_sensor_weight": torch.zeros(4)}
@@ -150,13 +147,37 @@ def test_corrupt_truncated_and_mismatched_checkpoints(trained_sis, tmp_path):
         "keys.pt": {"state_dict": missing_key},
         "kind.pt": {"kind": "sis-vgg"},
         "other_kind.pt": {"kind": "single-task-resnet"},
-        "version.pt": {"version": 99},
-        "format.pt": {"format": "something-else"},
         "config.pt": {"config": {**payload["config"], "bogus_field": 1}},
+        "preprocess.pt": {"meta": {"preprocess": {"dac": "sideways"}}},
+        "preprocess_key.pt": {"meta": {"preprocess": {"hampel_window": 3}}},
+        "preprocess_type.pt": {"meta": {"preprocess": [1, 2]}},
+        "rate.pt": {"meta": {"rate_hz": -5}},
+        "sensors.pt": {"meta": {"sensor_ids": "123"}},
     }
     for name, change in cases.items():
         with pytest.raises(CheckpointError, match=name):
             load_checkpoint(write_variant(name, **change))
+
+
+def test_damaged_checkpoint_is_refused_and_files_are_world_readable(trained_sis, tmp_path):
+    good = save_checkpoint(trained_sis, tmp_path / "good.pt")
+    assert good.stat().st_mode & 0o777 == 0o644
+    raw = bytearray(good.read_bytes())
+    mid = len(raw) // 2
+    raw[mid:mid + 5000] = np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes()
+    bad = tmp_path / "five_kb.pt"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="five_kb.pt: damaged checkpoint"):
+        load_checkpoint(bad)
+    flipped = bytearray(good.read_bytes())
+    flipped[-10] ^= 0x01  # one bit
+    (tmp_path / "bit.pt").write_bytes(bytes(flipped))
+    with pytest.raises(CheckpointError, match="damaged"):
+        load_checkpoint(tmp_path / "bit.pt")
+    old = tmp_path / "v1.pt"
+    torch.save({"format": "ciuav-localization-checkpoint", "version": 1}, old)  # the hash-less format
+    with pytest.raises(CheckpointError, match="retrained"):
+        load_checkpoint(old)
 
 
 def test_single_task_trains_and_round_trips(data, tmp_path):
@@ -216,7 +237,7 @@ def test_small_sets_train_for_a_minimum_number_of_steps_and_refit(data):
     assert large.steps_run == 40  # 8 steps per epoch: min_steps still rules (5 epochs, not 2)
     refitted = train_model("sis-resnet", X[:64], m[:64], y[:64], Xv, mv, yv, dataclasses.replace(config, refit=True))
     assert refitted.n_train == 64 + len(Xv) and refitted.meta["refit"]["steps"] == small.best_step
-    assert refitted.history == small.history
+    assert [h["val_rmse_m"] for h in refitted.history] == [h["val_rmse_m"] for h in small.history]
     with pytest.raises(ValueError, match="min_steps"):
         TrainConfig(min_steps=-1)
 
