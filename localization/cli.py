@@ -70,8 +70,6 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     from localization.evaluate import EXPERIMENTS, EvalSettings, default_jobs, run_experiments, write_report
     from localization.train import TrainConfig
 
-    train = _check_runs(_runs_or_default(a.train, "evaluate"), "evaluate")
-    test = _check_runs(a.test, "evaluate") if a.test else None
     models = tuple(m.strip() for m in a.models.split(",")) if a.models else zoo.ALL_MODELS
     for m in models:
         zoo.make(m)  # unknown names fail now, not after an hour of training
@@ -80,6 +78,8 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     if unknown:
         raise SystemExit(f"localize evaluate: --experiments: unknown {', '.join(unknown)}; known: "
                          f"{', '.join(EXPERIMENTS)}")
+    train = _check_runs(_runs_or_default(a.train, "evaluate"), "evaluate")
+    test = _check_runs(a.test, "evaluate") if a.test else None
     s = EvalSettings(models=models, seeds=a.seeds, experiments=exps,
                      max_train=None if a.full else a.max_train, max_test=None if a.full else a.max_test,
                      side_seeds=a.side_seeds, jobs=a.jobs or default_jobs())
@@ -235,7 +235,7 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--test", type=Path, nargs="+", help="test runs (default: session split of the training runs)")
     e.add_argument("--models", help=f"comma-separated (default: {','.join(zoo.ALL_MODELS)})")
     e.add_argument("--experiments",
-                   help="comma-separated subset of: models,ablation,train_share,sensors,held_out_points")
+                   help="comma-separated subset of: models,ablation,train_share,sensors,held_out_points,small_data")
     e.add_argument("--seeds", type=int, default=3, help="seeds for the headline experiment (default 3)")
     e.add_argument("--side-seeds", type=int, default=2, help="seeds for experiments 2-5 (default 2)")
     e.add_argument("--max-train", type=int, default=10_000, help="subsample training to N samples (paper: 10,000)")

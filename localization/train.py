@@ -1,4 +1,4 @@
-"""Training loop, presets and checkpoints for SiS and the single-task baseline (REFERENCE sections 1, 8, 10).
+"""Training loop and presets for SiS and the single-task baseline (checkpoints: localization.checkpoint).
 
 Kinds: "sis-<backbone>" and "single-task-<backbone>", backbone in {mobilenet, resnet, inception}.
 
@@ -14,8 +14,11 @@ How the SiS multi-task training is realised (the single-task baseline gets none 
       the top quarter of the data seen 4x less and cost 0.09 m of mean error. share_levels=(1.0,) switches it off.
     * sample weights v and the sensor L1 penalty: see localization.models.sis.
 
-The validation split always comes from the caller's training data; the best epoch is chosen on it (val RMSE)
-and early stopping watches it. The test set never enters this module.
+Training sized to the data: a run is `epochs` epochs or at least `min_steps` optimiser steps, whichever is
+longer (so the epochs grow as the data shrinks), with early-stopping patience counted in steps. The validation
+split always comes from the caller's training data; the best step is chosen on it (val RMSE). Small sets then
+refit on training + validation for the chosen number of steps (`refit`), or choose the length by k-fold
+cross-validation and refit on everything (`train_model_cv`). The test set never enters this module.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -31,8 +34,9 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from localization.models.factory import make_model, parse_kind
-from localization.models.memory import SPACES, FingerprintMemory, blend
-from localization.models.sis import SingleTaskModel, SisModel, sis_loss
+from localization.models.memory import SPACES
+from localization.models.sis import sis_loss
+from localization.trained import Trained, check_arrays
 
 SCHEDULES = ("none", "onecycle", "cosine")
 
@@ -102,105 +106,6 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.memory: {self.memory!r} not in {(*SPACES, 'auto')}")
         if not 0 <= self.moddrop_prob <= 1:
             raise ValueError(f"TrainConfig.moddrop_prob: must be in [0, 1], got {self.moddrop_prob}")
-
-
-@dataclass
-class Trained:
-    """A trained model with its provenance; predictions are in metres."""
-
-    kind: str
-    model: SisModel | SingleTaskModel
-    config: TrainConfig
-    history: list[dict] = field(default_factory=list)
-    best_epoch: int = 0
-    best_step: int = 0  # optimiser steps up to the kept weights
-    steps_run: int = 0
-    wall_time_s: float = 0.0
-    n_train: int = 0
-    meta: dict = field(default_factory=dict)  # plain types: preprocessing, sensor ids, subcarriers, data
-    # SiS's fingerprint memory (localization.models.memory): {"space", "k", "t", "X", "mask", "y"} or None
-    memory: dict | None = None
-    _memory_index: FingerprintMemory | None = field(default=None, repr=False, compare=False)
-
-    def _batches(self, X: np.ndarray, mask: np.ndarray):
-        X, mask = _check_inputs(X, mask, None, "X", self.model.n_sensors, self.model.f)
-        self.model.eval()
-        step = self.config.eval_batch_size
-        with torch.no_grad():
-            for start in range(0, len(X), step):
-                yield self.model(torch.from_numpy(X[start:start + step]), torch.from_numpy(mask[start:start + step]))
-
-    def predict(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Positions (N, 3) for any non-empty sensor subset given by mask (with the memory's blend, if any)."""
-        regressed = self.regress(X, mask)
-        if not self.memory or self.memory["t"] == 0 or len(regressed) == 0:
-            return regressed
-        retrieved, d = self.memory_index().query(self.features(X, mask, self.memory["space"]), self.memory["k"])
-        return blend(regressed, retrieved, d, self.memory["t"])
-
-    def regress(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """The network's own fused positions (N, 3), without the fingerprint memory."""
-        out = [fused.numpy() for fused, _ in self._batches(X, mask)]
-        return np.concatenate(out) if out else np.zeros((0, 3), np.float32)
-
-    def features(self, X: np.ndarray, mask: np.ndarray, space: str) -> np.ndarray:
-        """Fingerprints (N, D) in `space`: "embedding" (the fused head's input) or "input" (standardised)."""
-        if not isinstance(self.model, SisModel) or space not in SPACES[1:]:
-            raise ValueError(f"{self.kind}: no fingerprint space {space!r} (SiS only; one of {SPACES[1:]})")
-        X, mask = _check_inputs(X, mask, None, "X", self.model.n_sensors, self.model.f)
-        out, step = [], self.config.eval_batch_size
-        self.model.eval()
-        with torch.no_grad():
-            for a in range(0, len(X), step):
-                x, m = torch.from_numpy(X[a:a + step]), torch.from_numpy(mask[a:a + step])
-                f = self.model.embedding(x, m) if space == "embedding" else self.model._standardise(x, m)
-                out.append(f.reshape(len(x), -1).numpy())
-        return np.concatenate(out) if out else np.zeros((0, 1), np.float32)
-
-    def memory_index(self) -> FingerprintMemory:
-        if self._memory_index is None:
-            m = self.memory
-            self._memory_index = FingerprintMemory(self.features(m["X"], m["mask"], m["space"]), m["y"])
-        return self._memory_index
-
-    def attach_memory(self, X: np.ndarray, mask: np.ndarray, y: np.ndarray, space: str, k: int, t: float) -> None:
-        """Keep (X, mask, y) as the fingerprint memory, blended with threshold t (0: regression only)."""
-        X, mask, y = _check_inputs(X, mask, y, "memory", self.model.n_sensors, self.model.f)
-        self.memory = {"space": space, "k": int(k), "t": float(t), "X": X, "mask": mask, "y": y}
-        self._memory_index = None
-
-    def predict_per_sensor(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """SiS per-sensor positions (N, S, 3) (rows of absent sensors are meaningless)."""
-        if not isinstance(self.model, SisModel):
-            raise ValueError(f"{self.kind}: the single-task baseline has no per-sensor predictions")
-        return np.concatenate([per.numpy() for _, per in self._batches(X, mask)])
-
-    def sensor_weights(self) -> np.ndarray | None:
-        """Learned sensor importance w_s (S,) for SiS, None for the single-task baseline."""
-        if not isinstance(self.model, SisModel):
-            return None
-        return self.model.sensor_weights().detach().numpy().copy()
-
-
-def _check_inputs(X, mask, y, name: str, n_sensors: int | None = None, f: int | None = None):
-    X = np.ascontiguousarray(X, dtype=np.float32)
-    mask = np.ascontiguousarray(mask, dtype=bool)
-    if X.ndim != 3 or (n_sensors is not None and X.shape[1:] != (n_sensors, f)):
-        raise ValueError(f"{name}: expected (N, S, f){'' if f is None else f' = (N, {n_sensors}, {f})'}, "
-                         f"got {X.shape}")
-    if mask.shape != X.shape[:2]:
-        raise ValueError(f"{name} mask: expected {X.shape[:2]}, got {mask.shape}")
-    if len(X) and not mask.any(axis=1).all():
-        raise ValueError(f"{name} mask: row {int(np.argmin(mask.any(axis=1)))} has no sensor present")
-    if not np.isfinite(X[mask]).all():
-        raise ValueError(f"{name}: non-finite amplitudes in present sensors")
-    X = np.where(mask[..., None], X, 0.0).astype(np.float32)
-    if y is None:
-        return X, mask
-    y = np.ascontiguousarray(y, dtype=np.float32)
-    if y.shape != (len(X), 3) or not np.isfinite(y).all():
-        raise ValueError(f"{name} labels: expected finite ({len(X)}, 3), got {y.shape}")
-    return X, mask, y
 
 
 def _normalisation(X: np.ndarray, mask: np.ndarray, y: np.ndarray):
@@ -356,8 +261,8 @@ def train_model(kind: str, X, mask, y, X_val, mask_val, y_val, config: TrainConf
     With `config.refit`, a fresh model then trains on training + validation for the chosen number of steps
     (small sets cannot spare the validation samples); its history is the choosing run's."""
     config = config or TrainConfig()
-    X, mask, y = _check_inputs(X, mask, y, "train")
-    X_val, mask_val, y_val = _check_inputs(X_val, mask_val, y_val, "validation", X.shape[1], X.shape[2])
+    X, mask, y = check_arrays(X, mask, y, "train")
+    X_val, mask_val, y_val = check_arrays(X_val, mask_val, y_val, "validation", X.shape[1], X.shape[2])
     if len(X) == 0 or len(X_val) == 0:
         raise ValueError(f"train_model: empty split (train {len(X)}, validation {len(X_val)})")
     chosen = _fit(kind, X, mask, y, (X_val, mask_val, y_val), config)
@@ -384,7 +289,7 @@ def train_model_cv(kind: str, X, mask, y, folds: list[np.ndarray], config: Train
     fold's curve held constant between its evaluations). The fold models (each at its own best step) let the
     caller choose further settings on out-of-fold predictions."""
     config = config or TrainConfig()
-    X, mask, y = _check_inputs(X, mask, y, "train")
+    X, mask, y = check_arrays(X, mask, y, "train")
     models = []
     for held in folds:
         inside = np.setdiff1d(np.arange(len(X)), held)

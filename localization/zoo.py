@@ -73,8 +73,8 @@ class NeuralModel:
             choice = min(choices, key=lambda c: round(c["val_mean_error_m"], 4))  # ties: the first space
             final.attach_memory(X_all, mask_all, y_all, choice["space"], choice["k"], choice["t"])
             final.meta["memory_choice"] = choice
-            self.chosen += (f"; memory {choice['space']} k={choice['k']} t={choice['t']:g}: validation "
-                            f"{choice['val_mean_error_m']:.3f} m (regression alone "
+            self.chosen += (f"; memory {choice['space']} k={choice['k']} t={choice['t']:g} (val "
+                            f"{choice['val_mean_error_m']:.3f} m, regression alone "
                             f"{choice['val_regression_only_m']:.3f})")
         self.trained = final
         return self

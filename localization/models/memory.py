@@ -10,7 +10,7 @@ regressor interpolates where retrieval cannot. So SiS predicts
 d(q) is the distance from q to its nearest memory fingerprint, in units of the memory's own typical spacing
 d_ref (median distance from a memory row to its nearest other row), so one threshold t means the same for
 any feature scale. retrieved(q) is the inverse-distance mean of the k nearest memory labels. t = 0 is plain
-regression, t = inf plain retrieval; k and t are chosen on validation predictions (`choose`), never on the
+regression; a large t retrieves every query that has a near twin; k and t are chosen on validation predictions (`choose`), never on the
 test set. Fingerprints are compared in a chosen space: "embedding" (the fused head's input, i.e. SiS's own
 learned features) or "input" (its standardised amplitudes).
 """
@@ -22,7 +22,9 @@ import math
 import numpy as np
 from sklearn.neighbors import NearestNeighbors
 
-THRESHOLDS = (0.0, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, math.inf)
+# No t = inf: a query far from every training fingerprint (an unseen position) always falls back to the
+# regression, even when the validation rows, all near some fingerprint, cannot tell t = 8 from t = inf.
+THRESHOLDS = (0.0, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0)
 NEIGHBOURS = (1, 3)
 SPACES = ("off", "embedding", "input")
 _EPS = 1e-9
