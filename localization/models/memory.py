@@ -10,9 +10,9 @@ regressor interpolates where retrieval cannot. So SiS predicts
 d(q) is the distance from q to its nearest memory fingerprint, in units of the memory's own typical spacing
 d_ref (median distance from a memory row to its nearest other row), so one threshold t means the same for
 any feature scale. retrieved(q) is the inverse-distance mean of the k nearest memory labels. t = 0 is plain
-regression; a large t retrieves every query that has a near twin; k and t are chosen on validation predictions (`choose`), never on the
-test set. Fingerprints are compared in a chosen space: "embedding" (the fused head's input, i.e. SiS's own
-learned features) or "input" (its standardised amplitudes).
+regression; a large t retrieves every query that has a near twin. k and t are chosen on validation
+predictions (`choose`), never on the test set. Fingerprints are compared in a chosen space: "embedding" (the
+fused head's input, i.e. SiS's own learned features) or "input" (its standardised amplitudes).
 """
 
 from __future__ import annotations
