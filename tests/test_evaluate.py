@@ -96,7 +96,9 @@ def test_cli_default_runs_train_and_predict(sessions, tmp_path, monkeypatch, cap
     m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert "session split" in m["data"]["note"] and m["experiments"]["models"]["knn"]["n"] == 200
     model = tmp_path / "m.pt"
-    assert cli.main(["train", "--model", "sis-mobilenet", "--epochs", "1", "--out", str(model)]) == 0
+    assert cli.main(["train", "--model", "auto", "--epochs", "1", "--out", str(model)]) == 0
+    said = capsys.readouterr().out
+    assert said.count("validation mean error") == 3 and "lowest validation mean error" in said
     out = tmp_path / "p.csv"
     assert cli.main(["predict", "--model", str(model), "--runs", str(sessions[2]), "--out", str(out)]) == 0
     lines = (tmp_path / "p.csv").read_text().splitlines()
