@@ -98,7 +98,8 @@ def test_cli_default_runs_train_and_predict(sessions, tmp_path, monkeypatch, cap
     model = tmp_path / "m.pt"
     assert cli.main(["train", "--model", "auto", "--epochs", "1", "--out", str(model)]) == 0
     said = capsys.readouterr().out
-    assert said.count("validation mean error") == 3 and "lowest validation mean error" in said
+    assert all(f"sis-{b}: validation mean error" in said for b in ("mobilenet", "resnet", "inception"))
+    assert "(lowest validation mean error of sis-mobilenet, sis-resnet, sis-inception)" in said
     out = tmp_path / "p.csv"
     assert cli.main(["predict", "--model", str(model), "--runs", str(sessions[2]), "--out", str(out)]) == 0
     lines = (tmp_path / "p.csv").read_text().splitlines()
