@@ -20,17 +20,13 @@ experiments 2-5 train on at most 5,000 (`--full` uses everything).
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field, replace
-from multiprocessing import get_context
+from concurrent.futures import Future
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
-from threadpoolctl import threadpool_limits
 
 from localization import zoo
 from localization.dataset import Dataset, DatasetSettings, load_dataset
@@ -39,6 +35,7 @@ from localization.signal import Preprocess
 from localization.smalldata import SmallSetSpec, import_small_set
 from localization.splits import Split, by_points, cv_folds, default_split, subsample, validation_split
 from localization.train import TrainConfig
+from localization.workers import Runner, default_jobs
 
 EXPERIMENTS = ("models", "ablation", "train_share", "sensors", "held_out_points", "small_data")
 SENSOR_CONFIGS = ((3,), (1,), (1, 3), (1, 2, 3))
@@ -63,7 +60,7 @@ class EvalSettings:
     jobs: int = 1  # worker processes for the trainings (`localize evaluate` uses one per core)
     # Experiment 6: a small authors'-format set from the simulated world (localization.smalldata)
     small_spec: SmallSetSpec = field(default_factory=SmallSetSpec)
-    small_models: tuple[str, ...] = ("sis-resnet", "single-task", "loclite", "sslul", "knn", "knn1")
+    small_models: tuple[str, ...] = ("sis-resnet", "loclite", "sslul", "knn", "knn1")  # single-task: time
     cv_folds: int = 3  # folds of the small-set cross-validation
 
 
@@ -186,41 +183,10 @@ def summarise(runs: list[dict]) -> dict:
     return out
 
 
-def default_jobs() -> int:
-    """Worker processes for the trainings: one per core (each trains with one thread), at most 8."""
-    return max(1, min(8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
-
-
-def _init_worker() -> None:
-    # Small models train faster as one-thread processes side by side than as one process with many threads.
-    torch.set_num_threads(1)
-    threadpool_limits(1)
-
-
-class _Runner:
-    """Runs fit_and_score jobs: in `jobs` worker processes, or inline (jobs 1). Results come back as futures."""
-
-    def __init__(self, jobs: int):
-        self.pool = None
-        if jobs > 1:
-            self.pool = ProcessPoolExecutor(jobs, mp_context=get_context("spawn"), initializer=_init_worker)
-
-    def submit(self, *args, **kwargs) -> Future:
-        if self.pool is not None:
-            return self.pool.submit(fit_and_score, *args, **kwargs)
-        future: Future = Future()
-        future.set_result(fit_and_score(*args, **kwargs))
-        return future
-
-    def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
-
-
 def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: EvalSettings,
                     log=print) -> dict:
     """Every selected experiment; all trainings are queued first and run on `s.jobs` workers."""
-    runner = _Runner(s.jobs)
+    runner = Runner(fit_and_score, s.jobs)
     try:
         with tempfile.TemporaryDirectory(prefix="ciuav-small-") as workdir:
             return _run_experiments(train_runs, test_runs, s, log, runner, Path(workdir))
@@ -229,7 +195,7 @@ def run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Eva
 
 
 def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: EvalSettings, log,
-                     runner: _Runner, workdir: Path) -> dict:
+                     runner: Runner, workdir: Path) -> dict:
     t_start = time.perf_counter()
     results: dict = {"experiments": {}, "seeds": list(range(s.seeds)), "side_seeds": list(range(s.side_seeds)),
                      "train_config": asdict(s.train_config), "jobs": s.jobs,
@@ -389,4 +355,4 @@ def write_report(results: dict, out: Path) -> Path:
     return out / "report.md"
 
 
-__all__ = ["EvalSettings", "run_experiments", "write_report", "prepare", "replace"]
+__all__ = ["EvalSettings", "default_jobs", "run_experiments", "write_report", "prepare"]

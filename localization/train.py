@@ -48,7 +48,7 @@ class TrainConfig:
     # The run is `epochs` epochs, or longer when that is under `min_steps` optimiser steps: on 700 samples
     # 16 epochs were 175 steps and stopped long before the model fitted (R² 0.15-0.34 on a real small set).
     epochs: int = 30
-    min_steps: int = 1500
+    min_steps: int = 1000
     max_epochs: int = 1000
     batch_size: int = 64  # more optimiser steps per epoch: at 10k samples, 256 left SiS under-fitted
     lr: float = 3e-3
