@@ -252,3 +252,20 @@ def test_cross_validation_chooses_the_length_and_refits_on_everything(data):
     curve = {h["step"]: h["val_rmse_m"] for h in final.history}
     assert curve[chosen] == min(curve.values()) and final.n_train == 256
     assert final.steps_run == chosen
+
+
+def test_fingerprint_memory_predicts_and_round_trips(trained_sis, data, tmp_path):
+    """SiS with its memory: exact training twins are retrieved; the memory travels in the checkpoint."""
+    import copy
+
+    (X, m, y), (Xv, mv, _) = data
+    sis = copy.deepcopy(trained_sis)
+    regressed = sis.predict(X[:32], m[:32])
+    sis.attach_memory(X, m, y, "embedding", k=1, t=2.0)
+    assert np.abs(sis.predict(X[:32], m[:32]) - y[:32]).max() < 1e-4  # each row is its own nearest twin
+    np.testing.assert_array_equal(sis.regress(X[:32], m[:32]), regressed)
+    loaded = load_checkpoint(save_checkpoint(sis, tmp_path / "mem.pt"))
+    assert loaded.memory["space"] == "embedding" and loaded.memory["k"] == 1
+    np.testing.assert_allclose(loaded.predict(Xv, mv), sis.predict(Xv, mv), atol=1e-6)
+    sis.attach_memory(X, m, y, "input", k=3, t=0.0)  # t = 0: the network alone
+    np.testing.assert_array_equal(sis.predict(Xv, mv), sis.regress(Xv, mv))
