@@ -87,13 +87,14 @@ def _world_frames(grid: Grid, spec: SmallSetSpec, where: np.ndarray, times: np.n
 
     world = CsiWorld(grid, WorldSettings(seed=spec.seed, session=spec.session, **dict(spec.world)))
     out = np.zeros((len(where), len(world.sensor_ids), N_VALUES))
-    # Each kept frame follows a few frames at the same spot, so the AGC loop has settled on the point (in a
-    # real capture hundreds of frames precede it); one vectorised call per sensor.
-    n = spec.warmup_frames + 1
+    # Each kept frame is the last of a short burst at its spot, the AGC loop started afresh there: in a real
+    # capture hundreds of frames precede it and the loop has settled on the point (a loop carried over from
+    # the previous point flips 1 dB gain steps, which the real set does not show).
     offsets = np.arange(-spec.warmup_frames, 1) / 50.0
     for s, sid in enumerate(world.sensor_ids):
-        frames = world.frames(sid, np.repeat(where, n, axis=0), (times[:, None] + offsets).ravel(), rng)
-        out[:, s] = np.abs(frames["csi"][n - 1::n, :N_VALUES])
+        for i, (p, t) in enumerate(zip(where, times, strict=True)):
+            frames = world.frames(sid, np.repeat(p[None], len(offsets), axis=0), t + offsets, rng)
+            out[i, s] = np.abs(frames["csi"][-1, :N_VALUES])
     return out
 
 
