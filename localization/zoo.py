@@ -86,13 +86,16 @@ class NeuralModel:
         for model, inside, held in parts:
             g_in = groups[inside] if _multi(groups) else None
             memory = FingerprintMemory(model.features(X[inside], mask[inside], space), y[inside], g_in)
-            F = model.features(X[held], mask[held], space)
-            regressed.append(model.regress(X[held], mask[held]))
-            truth.append(y[held])
-            for k in NEIGHBOURS:
-                r, d = memory.query(F, k, groups[held] if g_in is not None else None)
-                retrieved[k][0].append(r)
-                retrieved[k][1].append(d)
+            F, reg = model.features(X[held], mask[held], space), model.regress(X[held], mask[held])
+            # Each validation row twice: as a repeat visit (another session where there are several) and as a
+            # position never trained on (rows near its own position skipped): the blend must serve both.
+            for away in (None, y[held]):
+                regressed.append(reg)
+                truth.append(y[held])
+                for k in NEIGHBOURS:
+                    r, d = memory.query(F, k, groups[held] if g_in is not None else None, away_from=away)
+                    retrieved[k][0].append(r)
+                    retrieved[k][1].append(d)
         cat = {k: (np.concatenate(r), np.concatenate(d)) for k, (r, d) in retrieved.items()}
         return {"space": space, **choose(np.concatenate(regressed), cat, np.concatenate(truth))}
 

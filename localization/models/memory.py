@@ -27,6 +27,8 @@ from sklearn.neighbors import NearestNeighbors
 THRESHOLDS = (0.0, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0)
 NEIGHBOURS = (1, 3)
 SPACES = ("off", "embedding", "input")
+UNSEEN_RADIUS_M = 0.25  # half the grid pitch: rows labelled closer belong to the query's own position
+CANDIDATES = 256  # neighbours searched when rows near the query's own position are skipped
 _EPS = 1e-9
 
 
@@ -62,26 +64,38 @@ class FingerprintMemory:
             rows = np.arange(len(self.F)) if exclude is None else np.flatnonzero(self.groups != exclude)
             if len(rows) == 0:
                 raise ValueError(f"FingerprintMemory: no rows outside group {exclude!r}")
-            self._index[exclude] = (NearestNeighbors(n_neighbors=min(max(NEIGHBOURS), len(rows))).fit(self.F[rows]),
-                                    rows)
+            self._index[exclude] = (NearestNeighbors().fit(self.F[rows]), rows)
         return self._index[exclude][0]
 
-    def query(self, F: np.ndarray, k: int = 1, groups: np.ndarray | None = None
-              ) -> tuple[np.ndarray, np.ndarray]:
+    def query(self, F: np.ndarray, k: int = 1, groups: np.ndarray | None = None, away_from: np.ndarray | None = None,
+              radius_m: float = UNSEEN_RADIUS_M) -> tuple[np.ndarray, np.ndarray]:
         """(retrieved positions (N, 3), nearest distance / d_ref (N,)). With `groups`, a query never retrieves
-        memory rows of its own group (validation that mimics a new session)."""
+        memory rows of its own group (validation that mimics a new session); with `away_from` (N, 3), never a
+        row labelled within radius_m of that position (validation that mimics a position never trained on)."""
         F = np.asarray(F, np.float32)
         out, dist = np.zeros((len(F), 3)), np.zeros(len(F))
         keys = [None] if groups is None or self.groups is None else list(np.unique(groups))
         for key in keys:
             q = np.arange(len(F)) if key is None else np.flatnonzero(groups == key)
-            index = self._nn(key)
-            rows = self._index[key][1]
-            d, i = index.kneighbors(F[q], min(k, len(rows)))
-            w = 1.0 / (d + _EPS * self.d_ref)
+            rows = self._index_rows(key)
+            n = min(len(rows), k if away_from is None else CANDIDATES)
+            d, i = self._nn(key).kneighbors(F[q], n)
+            if away_from is not None:  # keep the k nearest candidates far enough from the query's own position
+                far = np.linalg.norm(self.y[rows[i]] - away_from[q][:, None, :], axis=2) >= radius_m
+                far[~far.any(axis=1), -1] = True  # none far enough among the candidates: the farthest one
+                pick = np.argsort(~far, axis=1, kind="stable")[:, :k]
+                d, i = np.take_along_axis(d, pick, 1), np.take_along_axis(i, pick, 1)
+                keep = np.take_along_axis(far, pick, 1)
+            else:
+                keep = np.ones(d.shape, bool)
+            w = keep / (d + _EPS * self.d_ref)
             out[q] = (w[:, :, None] * self.y[rows[i]]).sum(axis=1) / w.sum(axis=1, keepdims=True)
             dist[q] = d[:, 0] / self.d_ref
         return out.astype(np.float32), dist
+
+    def _index_rows(self, key) -> np.ndarray:
+        self._nn(key)
+        return self._index[key][1]
 
 
 def choose(regressed: np.ndarray, retrieved: dict[int, tuple[np.ndarray, np.ndarray]], y: np.ndarray
