@@ -51,3 +51,13 @@ def test_validation_queries_never_retrieve_their_own_session():
     assert memory.d_ref > 0 and (d_other < 1e-3).all()
     with pytest.raises(ValueError, match="rows"):
         FingerprintMemory(F[:1], y[:1])
+
+
+def test_unseen_view_skips_rows_of_the_query_position():
+    rng = np.random.default_rng(2)
+    F, y, rows = _world(30, 4, rng)
+    memory = FingerprintMemory(F, y)
+    ret, d_seen = memory.query(F[::4], 1)
+    np.testing.assert_allclose(ret, y[::4], atol=1e-5)  # a twin at its own position
+    ret_far, d_far = memory.query(F[::4], 3, away_from=y[::4])
+    assert (np.linalg.norm(ret_far - y[::4], axis=1) > 0.1).all() and (d_far > d_seen).all()
