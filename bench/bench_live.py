@@ -21,9 +21,10 @@ import torch
 
 from collector.grid import load_grid
 from collector.sim.direct import world_samples
+from localization.checkpoint import save_checkpoint
 from localization.live import run_live
 from localization.signal import preprocess_stream
-from localization.train import TrainConfig, save_checkpoint, train_model
+from localization.train import TrainConfig, train_model
 
 GRID = Path(__file__).resolve().parent.parent / "grids" / "quick.yaml"
 SQUARE = np.array([[3.0, 3.0, 1.2], [3.6, 3.0, 1.2], [3.6, 3.6, 1.2], [3.0, 3.6, 1.2]])
@@ -41,7 +42,7 @@ def small_model(grid, path: Path) -> Path:
     X, m, y = world_samples(grid, along(SQUARE, 0.03), preprocess_stream, 12)
     Xv, mv, yv = world_samples(grid, along(SQUARE, 0.09) + [0.015, 0.0, 0.0], preprocess_stream, 6)
     config = TrainConfig(epochs=12, lr=1e-2, batch_size=32, f_h=32, hidden=32, moddrop_prob=0.2,
-                         share_levels=(1.0,), progress=False, patience=None)
+                         share_levels=(1.0,), progress=False, patience_steps=None, min_steps=0)
     return save_checkpoint(train_model("sis-resnet", X, m, y, Xv, mv, yv, config), path)
 
 

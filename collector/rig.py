@@ -349,6 +349,17 @@ def _ask_for_battery() -> None:
     input("Land complete. Swap the Tello's battery, put it on the pad, then press Enter... ")
 
 
+def simulated_world(grid: Grid, *, seed: int = 0, session: int = 0, agc: dict | None = None, **settings: Any) -> Any:
+    """The simulated CSI world itself (`CsiWorld`: `frames(sensor_id, positions, times, rng)`), for experiments
+    that need CSI at chosen drone positions; `settings` override `WorldSettings`, `agc` its `AgcSettings`."""
+    from collector.sim.agc import AgcSettings
+    from collector.sim.world import CsiWorld, WorldSettings
+
+    if agc is not None:
+        settings["agc"] = AgcSettings(**agc)
+    return CsiWorld(grid, WorldSettings(seed=seed, session=session, **settings))
+
+
 def simulate_session(grid: Grid, out: Path, **kwargs: Any) -> Path:
     """A complete run straight from the simulated world, without flying (`localize simulate`): see
     `collector.sim.direct.simulate_run` for the keyword arguments."""

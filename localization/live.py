@@ -36,8 +36,9 @@ from collector.clock import Clock, SimClock
 from collector.csi.frame import N_LLTF, CsiFrame
 from collector.grid import Grid, load_grid
 from collector.ports import Sensors
+from localization.checkpoint import load_checkpoint
 from localization.signal import CausalCleaner, Preprocess
-from localization.train import Trained, load_checkpoint
+from localization.trained import Trained
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "grids" / "5x5.yaml"
 # Burst check half-width live. A past-only window lags the energy trend of a moving drone: with training's 25

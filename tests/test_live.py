@@ -15,9 +15,10 @@ from collector.grid import load_grid
 from collector.sim.direct import world_samples
 from collector.sim.faults import FaultPlan
 from collector.sim.world import CsiWorld, WorldSettings
+from localization.checkpoint import save_checkpoint
 from localization.live import LiveLocalizer, _Stream, run_live
 from localization.signal import Preprocess, preprocess_stream
-from localization.train import TrainConfig, save_checkpoint, train_model
+from localization.train import TrainConfig, train_model
 
 GRID = load_grid("grids/quick.yaml")
 SQUARE = np.array([[3.0, 3.0, 1.2], [3.6, 3.0, 1.2], [3.6, 3.6, 1.2], [3.0, 3.6, 1.2]])
@@ -40,7 +41,7 @@ def trained_path(tmp_path_factory):
         X, m, y = world_samples(GRID, along(SQUARE, 0.03), preprocess_stream, 12)
         Xv, mv, yv = world_samples(GRID, along(SQUARE, 0.09, shift=0.015), preprocess_stream, 6)
         config = TrainConfig(epochs=12, lr=1e-2, batch_size=32, f_h=32, hidden=32, moddrop_prob=0.2,
-                             share_levels=(1.0,), progress=False, patience=None)
+                             share_levels=(1.0,), progress=False, patience_steps=None, min_steps=0)
         trained = train_model("sis-resnet", X, m, y, Xv, mv, yv, config)
     finally:
         torch.set_num_threads(threads)

@@ -6,15 +6,14 @@ import numpy as np
 import pytest
 import torch
 
+from localization.checkpoint import CheckpointError, load_checkpoint, read_payload, save_checkpoint, write_payload
+from localization.models.factory import parse_kind
 from localization.train import (
-    CheckpointError,
     TrainConfig,
-    load_checkpoint,
     moddrop,
-    parse_kind,
-    save_checkpoint,
     share_task,
     train_model,
+    train_model_cv,
 )
 
 torch.set_num_threads(1)
@@ -34,8 +33,9 @@ def synthetic(n: int, seed: int, noise_sensor: int | None = NOISE_SENSOR):
     return X.astype(np.float32), np.ones((n, 3), bool), y
 
 
-TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience=None, progress=False,
-                   moddrop_prob=0.5, gain_jitter_db=0.0)  # many subsets shown: the noise sensor's weight moves clearly
+TINY = TrainConfig(epochs=25, batch_size=32, lr=1e-2, f_h=16, hidden=32, patience_steps=None, min_steps=0,
+                   progress=False, moddrop_prob=0.5, gain_jitter_db=0.0,  # many subsets: the noise sensor's w moves
+                   memory="off")
 
 
 @pytest.fixture(scope="module")
@@ -134,12 +134,10 @@ def test_corrupt_truncated_and_mismatched_checkpoints(trained_sis, tmp_path):
         with pytest.raises(CheckpointError, match=bad.name):
             load_checkpoint(bad)
 
-    payload = torch.load(good, weights_only=True)
+    payload = read_payload(good)
 
     def write_variant(name: str, **changes):
-        path = tmp_path / name
-        torch.save({**payload, **changes}, path)
-        return path
+        return write_payload({**payload, **changes}, tmp_path / name)  # a valid hash: the settings are checked
 
     state = dict(payload["state_dict"])
     wrong_shape = {**state, "raw_sensor_weight": torch.zeros(4)}
@@ -149,13 +147,37 @@ def test_corrupt_truncated_and_mismatched_checkpoints(trained_sis, tmp_path):
         "keys.pt": {"state_dict": missing_key},
         "kind.pt": {"kind": "sis-vgg"},
         "other_kind.pt": {"kind": "single-task-resnet"},
-        "version.pt": {"version": 99},
-        "format.pt": {"format": "something-else"},
         "config.pt": {"config": {**payload["config"], "bogus_field": 1}},
+        "preprocess.pt": {"meta": {"preprocess": {"dac": "sideways"}}},
+        "preprocess_key.pt": {"meta": {"preprocess": {"hampel_window": 3}}},
+        "preprocess_type.pt": {"meta": {"preprocess": [1, 2]}},
+        "rate.pt": {"meta": {"rate_hz": -5}},
+        "sensors.pt": {"meta": {"sensor_ids": "123"}},
     }
     for name, change in cases.items():
         with pytest.raises(CheckpointError, match=name):
             load_checkpoint(write_variant(name, **change))
+
+
+def test_damaged_checkpoint_is_refused_and_files_are_world_readable(trained_sis, tmp_path):
+    good = save_checkpoint(trained_sis, tmp_path / "good.pt")
+    assert good.stat().st_mode & 0o777 == 0o644
+    raw = bytearray(good.read_bytes())
+    mid = len(raw) // 2
+    raw[mid:mid + 5000] = np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes()
+    bad = tmp_path / "five_kb.pt"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="five_kb.pt: damaged checkpoint"):
+        load_checkpoint(bad)
+    flipped = bytearray(good.read_bytes())
+    flipped[-10] ^= 0x01  # one bit
+    (tmp_path / "bit.pt").write_bytes(bytes(flipped))
+    with pytest.raises(CheckpointError, match="damaged"):
+        load_checkpoint(tmp_path / "bit.pt")
+    old = tmp_path / "v1.pt"
+    torch.save({"format": "ciuav-localization-checkpoint", "version": 1}, old)  # the hash-less format
+    with pytest.raises(CheckpointError, match="retrained"):
+        load_checkpoint(old)
 
 
 def test_single_task_trains_and_round_trips(data, tmp_path):
@@ -171,11 +193,11 @@ def test_single_task_trains_and_round_trips(data, tmp_path):
 
 def test_early_stopping_and_seeded_reproducibility(data):
     (X, m, y), (Xv, mv, yv) = data
-    config = dataclasses.replace(TINY, epochs=40, patience=1, lr=0.3, schedule="none")
+    config = dataclasses.replace(TINY, epochs=40, patience_steps=2, lr=0.3, schedule="none")  # 2 steps = 1 epoch
     a = train_model("sis-inception", X[:64], m[:64], y[:64], Xv, mv, yv, config)
     assert len(a.history) < 40 and a.best_epoch == len(a.history) - 2
     # One-cycle: no stop while the rate is high (before 60 % of the epochs), however bad validation looks.
-    cycle = dataclasses.replace(TINY, epochs=10, patience=1, lr=0.3, schedule="onecycle")
+    cycle = dataclasses.replace(TINY, epochs=10, patience_steps=2, lr=0.3, schedule="onecycle")
     c = train_model("sis-inception", X[:64], m[:64], y[:64], Xv, mv, yv, cycle)
     vals = [h["val_rmse_m"] for h in c.history]
     assert any(vals[e] >= min(vals[:e]) for e in range(1, 5))  # patience 1 alone would have stopped early
@@ -188,9 +210,9 @@ def test_early_stopping_and_seeded_reproducibility(data):
 
 def test_presets_and_bad_input():
     paper = TrainConfig.paper()
-    assert (paper.lr, paper.batch_size, paper.epochs, paper.patience) == (1e-4, 32, 400, None)
+    assert (paper.lr, paper.batch_size, paper.epochs, paper.patience_steps) == (1e-4, 32, 400, None)
     fast = TrainConfig.fast()
-    assert fast.schedule in ("onecycle", "cosine") and fast.patience is not None and fast.batch_size > 32
+    assert fast.schedule in ("onecycle", "cosine") and fast.patience_steps is not None and fast.batch_size > 32
     assert parse_kind("single-task-inception") == ("single-task", "inception")
     with pytest.raises(ValueError, match="sis-vgg"):
         parse_kind("sis-vgg")
@@ -203,3 +225,47 @@ def test_presets_and_bad_input():
     m_bad[3] = False
     with pytest.raises(ValueError, match="row 3"):
         train_model("sis-resnet", X, m_bad, y, X, m, y, TINY)
+
+
+def test_small_sets_train_for_a_minimum_number_of_steps_and_refit(data):
+    """The run is sized in optimiser steps (the epochs grow as the data shrinks); refit keeps the chosen length."""
+    (X, m, y), (Xv, mv, yv) = data
+    config = dataclasses.replace(TINY, epochs=2, min_steps=40, patience_steps=None)
+    small = train_model("sis-resnet", X[:64], m[:64], y[:64], Xv, mv, yv, config)
+    assert small.steps_run == 40 and len(small.history) >= 2  # 2 steps per epoch: 20 epochs, not 2
+    large = train_model("sis-resnet", X, m, y, Xv, mv, yv, config)
+    assert large.steps_run == 40  # 8 steps per epoch: min_steps still rules (5 epochs, not 2)
+    refitted = train_model("sis-resnet", X[:64], m[:64], y[:64], Xv, mv, yv, dataclasses.replace(config, refit=True))
+    assert refitted.n_train == 64 + len(Xv) and refitted.meta["refit"]["steps"] == small.best_step
+    assert [h["val_rmse_m"] for h in refitted.history] == [h["val_rmse_m"] for h in small.history]
+    with pytest.raises(ValueError, match="min_steps"):
+        TrainConfig(min_steps=-1)
+
+
+def test_cross_validation_chooses_the_length_and_refits_on_everything(data):
+    (X, m, y), _ = data
+    folds = [np.arange(0, 96), np.arange(96, 192), np.arange(192, 256)]
+    config = dataclasses.replace(TINY, epochs=3, min_steps=0)
+    final, models = train_model_cv("sis-resnet", X, m, y, folds, config)
+    assert len(models) == 3 and all(mm.n_train == 256 - len(f) for mm, f in zip(models, folds, strict=True))
+    chosen = final.meta["refit"]["chosen_steps"]
+    curve = {h["step"]: h["val_rmse_m"] for h in final.history}
+    assert curve[chosen] == min(curve.values()) and final.n_train == 256
+    assert final.steps_run == chosen
+
+
+def test_fingerprint_memory_predicts_and_round_trips(trained_sis, data, tmp_path):
+    """SiS with its memory: exact training twins are retrieved; the memory travels in the checkpoint."""
+    import copy
+
+    (X, m, y), (Xv, mv, _) = data
+    sis = copy.deepcopy(trained_sis)
+    regressed = sis.predict(X[:32], m[:32])
+    sis.attach_memory(X, m, y, "embedding", k=1, t=2.0)
+    assert np.abs(sis.predict(X[:32], m[:32]) - y[:32]).max() < 1e-4  # each row is its own nearest twin
+    np.testing.assert_array_equal(sis.regress(X[:32], m[:32]), regressed)
+    loaded = load_checkpoint(save_checkpoint(sis, tmp_path / "mem.pt"))
+    assert loaded.memory["space"] == "embedding" and loaded.memory["k"] == 1
+    np.testing.assert_allclose(loaded.predict(Xv, mv), sis.predict(Xv, mv), atol=1e-6)
+    sis.attach_memory(X, m, y, "input", k=3, t=0.0)  # t = 0: the network alone
+    np.testing.assert_array_equal(sis.predict(Xv, mv), sis.regress(Xv, mv))
