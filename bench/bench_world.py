@@ -1,4 +1,4 @@
-"""Simulated CSI world: throughput and the calibration figure (REFERENCE.md section 11).
+"""Simulated CSI world: throughput and the calibration figure (docs/paper.md#real-data).
 
     .venv/bin/python bench/bench_world.py [--frames-per-point 10] [--seed 0]
 

@@ -1,4 +1,4 @@
-"""Localization metrics with fixed names (REFERENCE.md section 8), so every result compares.
+"""Localization metrics with fixed names (docs/paper.md#metrics), so every result compares.
 
 e_i is the 3-D Euclidean error in metres. The paper's "LMSE" is `mse_m2` and its "MAE" behaves as
 `rmse_m` (section 1); we report both under unambiguous names.

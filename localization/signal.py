@@ -1,12 +1,12 @@
 """CSI amplitude clean-up before learning: gain compensation (DAC), Hampel filtering, bad frames.
 
 Pure numpy, vectorised over frames. Streams are one sensor's frames in time order: amplitude
-(T, f), agc_gain (T,) in 1 dB steps, fft_gain (T,) in 0.25 dB steps (REFERENCE.md section 3).
+(T, f), agc_gain (T,) in 1 dB steps, fft_gain (T,) in 0.25 dB steps (docs/csi-formats.md#gains).
 
 Scaling of the absolute (paper) form: amplitude / 10^(gain_dB/20) is tiny (a typical S3 gain of
 ~44 dB gives ~1e-2 of the raw 0..36 range). We multiply by the fixed constant 10^(44/20), i.e.
 express amplitudes relative to a fixed nominal gain `ABSOLUTE_REFERENCE_DB` = 44 dB (agc ~57,
-fft ~-52, REFERENCE.md section 3). A constant keeps sessions comparable (the point of the absolute
+fft ~-52, docs/csi-formats.md#gains). A constant keeps sessions comparable (the point of the absolute
 form), keeps values in the raw int8 amplitude range so "off" and "absolute" feed models and kNN the
 same magnitudes, and stays linear like the paper (dB would change the noise distribution and blow
 up near-zero amplitudes).
@@ -260,7 +260,7 @@ class Preprocess:
     def ablation(cls, name: str) -> Preprocess:
         """The paper's ablation settings: "none", "dac", "hampel", "both".
 
-        The paper's second stage is "Hampel filtering and outlier handling" (REFERENCE section 1), so the
+        The paper's second stage is "Hampel filtering and outlier handling" (docs/paper.md#the-system), so the
         "hampel" arm switches both on together (Hampel over time and whole-frame outliers) and "none" / "dac"
         keep every frame as received.
         """

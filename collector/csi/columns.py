@@ -1,4 +1,4 @@
-"""The column tables of the four ESP CSI line formats (REFERENCE.md section 2) and the options both the
+"""The column tables of the four ESP CSI line formats (docs/csi-formats.md#line-formats) and the options both the
 parser (`parse.py`) and the writer (`write.py`) take. Tables only, no parsing."""
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ import numpy as np
 N_LLTF = 52
 LLTF_SUBCARRIERS = np.r_[np.arange(-26, 0), np.arange(1, 27)]  # frequency order of `csi`
 
-# Line formats (REFERENCE.md section 2).
+# Line formats (docs/csi-formats.md#line-formats).
 ESP_RADAR = "esp-radar"  # 30 columns, with agc_gain / fft_gain; what our sensors emit
 ESP_CSI = "esp-csi"  # 25 columns, classic ESP32/S2/S3/C3, no gains
 ESP_CSI_C6 = "esp-csi-c6"  # 15 columns, C5/C6/C61, fft_gain before agc_gain

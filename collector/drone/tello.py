@@ -1,6 +1,6 @@
 """The real Tello (EDU, for its downward camera) over djitellopy 2.5.0, behind `base.Drone`.
 
-djitellopy quirks handled here (REFERENCE.md section 4):
+djitellopy quirks handled here (docs/tello.md):
 - It binds ("", 8889) and ("", 8890) itself, once per process, and accepts replies only from the
   exact host IP. An emulator on this host listens elsewhere: pass `command_port` and we set
   `tello.address = (host, command_port)` after construction.

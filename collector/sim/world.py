@@ -6,7 +6,7 @@ int8 quantisation, collector.sim.agc). Everything that is fixed for a session de
 (settings.seed, settings.session); fast fading is a deterministic function of time; per-packet noise,
 AGC jitter, loss, interference and invalid first words come from the `rng` the caller passes.
 
-Calibration target: REFERENCE.md section 11 (real S3 amplitudes 0..36, mean ~13.4, per-frame mean
+Calibration target: docs/paper.md#real-data (real S3 amplitudes 0..36, mean ~13.4, per-frame mean
 std ~1 across the room; 1-NN across sessions at 0.2-1 m with gains compensated, much worse without).
 `bench/bench_world.py` measures it.
 """

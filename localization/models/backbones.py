@@ -1,4 +1,4 @@
-"""1-D feature extractors F_e for CSI amplitude vectors (REFERENCE section 1: MobileNet, ResNet, Inception).
+"""1-D feature extractors F_e for CSI amplitude vectors (docs/paper.md#the-sis-model: MobileNet, ResNet, Inception).
 
 Every backbone maps (B, C, f) -> (B, f_h). C is 1 when one sensor's amplitudes are read at a time (SiS) and S
 when the sensors are stacked as channels (the single-task baseline). The subcarrier axis is short (f ~ 50) and the

@@ -1,4 +1,4 @@
-"""The non-SiS baselines (REFERENCE.md section 10): fingerprint kNN, LocLite, SSLUL.
+"""The non-SiS baselines (docs/paper.md#baselines): fingerprint kNN, LocLite, SSLUL.
 
 Shared conventions: X float32 (N, S, f) amplitudes, mask bool (N, S) (True = sensor present; X of a
 missing sensor is ignored), y float32 (N, 3) metres. Every model has `name`, `fit(X, mask, y, X_val,

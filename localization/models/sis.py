@@ -1,4 +1,4 @@
-"""SiS (Sensor-in-Sample) multi-task model and the single-task baseline (REFERENCE sections 1 and 10).
+"""SiS (Sensor-in-Sample) multi-task model and the single-task baseline (docs/paper.md#the-sis-model, #baselines).
 
 Both models take raw amplitudes x (B, S, f) and a presence mask (B, S) and standardise inside (buffers, so the
 statistics travel in the state dict / checkpoint). A missing sensor's input is zeroed after standardisation and,
