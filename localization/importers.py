@@ -1,6 +1,6 @@
 """Importers: outside data -> CiUAV recordings, so the same train / evaluate commands run on it.
 
-- `import_npy` (here): the authors' published format (docs/data-format.md): `*_data.npy` (N, 3, 51) float64
+- `import_npy` (here): the authors' published format (docs/paper.md#the-authors-code-and-data): `*_data.npy` (N, 3, 51) float64
   amplitudes of int8 IQ and `*_label.npy` (N, 3, 3). A recording stores raw int8 IQ, so each amplitude a is
   turned back into an int8 pair (I, Q) with I^2 + Q^2 = round(a^2) (nearest representable magnitude when no
   pair has exactly that sum); the amplitude round-trips, the phase is lost (set to the smallest angle of
