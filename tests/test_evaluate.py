@@ -1,6 +1,8 @@
 """`localize evaluate`, `train`, `predict` end to end on a small simulated set (tiny training budgets)."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -96,8 +98,11 @@ def test_cli_default_runs_train_and_predict(sessions, tmp_path, monkeypatch, cap
     m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert "session split" in m["data"]["note"] and m["experiments"]["models"]["knn"]["n"] == 200
     model = tmp_path / "m.pt"
-    assert cli.main(["train", "--model", "auto", "--epochs", "1", "--out", str(model)]) == 0
-    said = capsys.readouterr().out
+    # As a user runs it: in a fresh process (in this one, after the worker-pool tests, it ran for minutes).
+    done = subprocess.run([str(Path(sys.executable).parent / "localize"), "train", "--model", "auto", "--epochs", "1",
+                           "--out", str(model)], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    said = done.stdout
     assert all(f"sis-{b}: validation mean error" in said for b in ("mobilenet", "resnet", "inception"))
     assert "(lowest validation mean error of sis-mobilenet, sis-resnet, sis-inception)" in said
     out = tmp_path / "p.csv"
