@@ -7,6 +7,12 @@ its sensor_id. A receiver thread parses each CSI datagram with the one-line pars
 `host_time = clock.now()`. The caller owns the loop: with a lockstep SimClock, simulated time moves
 only while the caller sleeps (or holds the drone) between `poll`s.
 
+On a lockstep SimClock the client's socket is an attached endpoint of the clock (collector.clock): every
+datagram from an attached sensor is reported handled once it is in the capture, and every wait (ACKs, DONEs,
+STATUS) is the clock's `sync` barrier instead of a wall-clock timeout, so what a seeded simulated run records
+does not depend on thread scheduling. Real sensors (any other clock, or sensors that are not attached
+endpoints) keep the wall-clock ACK timeout and the DONE grace.
+
 A streaming consumer (`localize live`) passes `on_frame`: every parsed frame goes to it as it
 arrives, instead of into the capture's bookkeeping.
 """
@@ -70,6 +76,13 @@ class SensorClient:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(bind)
         self._sock.settimeout(0.05)
+        # lockstep: handshakes through the clock's barrier, not wall-clock waits
+        self._lockstep = bool(getattr(clock, "lockstep", False))
+        if self._lockstep:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # a burst never overflows
+            clock.attach(self.address)
+        # every sensor an attached endpoint (the simulated ones): the barrier replaces the DONE grace
+        self._handshake = self._lockstep and all(clock.attached(a) for a in self._addresses.values())
         self._lock = threading.Lock()
         self._acks: set[tuple[int, str, str]] = set()
         self._status: dict[int, p.Status] = {}
@@ -98,25 +111,32 @@ class SensorClient:
                 with self._lock:
                     self.unknown_dropped += 1
                 continue
-            if p.is_csi(data):
-                self._on_frame(sid, data)
-                continue
             try:
-                msg = p.decode(data)
-            except p.ProtocolError as exc:
-                with self._lock:
-                    self.errors.append((sid, str(exc)))
-                continue
-            with self._event:
-                if isinstance(msg, p.Ack):
-                    self._acks.add((sid, msg.command, msg.capture_id))
-                elif isinstance(msg, p.Done) and self._capture and msg.capture_id == self._capture.capture_id:
-                    self._capture.done[sid] = msg.sent
-                elif isinstance(msg, p.Status):
-                    self._status[sid] = msg
-                elif isinstance(msg, p.Error):
-                    self.errors.append((sid, msg.reason))
-                self._event.notify_all()
+                self._take(sid, data)
+            finally:
+                if self._lockstep and self.clock.attached(addr):
+                    self.clock.handled(self.address)
+
+    def _take(self, sid: int, data: bytes) -> None:
+        if p.is_csi(data):
+            self._on_frame(sid, data)
+            return
+        try:
+            msg = p.decode(data)
+        except p.ProtocolError as exc:
+            with self._lock:
+                self.errors.append((sid, str(exc)))
+            return
+        with self._event:
+            if isinstance(msg, p.Ack):
+                self._acks.add((sid, msg.command, msg.capture_id))
+            elif isinstance(msg, p.Done) and self._capture and msg.capture_id == self._capture.capture_id:
+                self._capture.done[sid] = msg.sent
+            elif isinstance(msg, p.Status):
+                self._status[sid] = msg
+            elif isinstance(msg, p.Error):
+                self.errors.append((sid, msg.reason))
+            self._event.notify_all()
 
     def _on_frame(self, sid: int, data: bytes) -> None:
         frame = parse_line(data, sensor_id=sid, host_time=self.clock.now())
@@ -164,10 +184,13 @@ class SensorClient:
     # -- commands ------------------------------------------------------------------------------------
 
     def _send(self, sid: int, msg: p.Message) -> None:
+        addr = self._addresses[sid]
+        counted = self._lockstep and self.clock.post(addr)
         try:
-            self._sock.sendto(p.encode(msg), self._addresses[sid])
-        except OSError:
-            pass  # unreachable sensor: shows up as a missing ACK
+            self._sock.sendto(p.encode(msg), addr)
+        except OSError:  # unreachable sensor: shows up as a missing ACK
+            if counted:
+                self.clock.handled(addr)
 
     def _await_acks(self, msg: p.Start | p.Stop, sids: list[int]) -> tuple[set[int], dict[int, int]]:
         """Send msg to sids, re-sending to the silent ones; returns (acked, resends per sensor)."""
@@ -179,6 +202,7 @@ class SensorClient:
                 if attempt:
                     resends[sid] += 1
                 self._send(sid, msg)
+            self._sync()  # lockstep: the attached sensors have answered; the wall wait is for the others
             deadline = time.monotonic() + self.ack_timeout
             with self._event:
                 while True:
@@ -222,6 +246,9 @@ class SensorClient:
         """True once every acknowledged sensor sent DONE. When the last frame is due, the DONEs are on the
         wire: the first such poll gives them up to `grace_wall_s` wall seconds (once per capture)."""
         cap = self._active()
+        self._sync()
+        if self._handshake:  # the barrier: every DONE sent up to now has been handled
+            return self._all_done(cap.acked)
         if self._all_done(cap.acked):
             return True
         if not cap.graced and self.clock.now() >= cap.t_last:
@@ -232,7 +259,9 @@ class SensorClient:
 
     def stop_capture(self) -> CaptureResult:
         cap = self._active()
-        if not cap.graced and self.clock.now() >= cap.t_last:  # (stopped early, DONEs cannot come: no wait)
+        self._sync()
+        # (stopped early, DONEs cannot come: no wait)
+        if not self._handshake and not cap.graced and self.clock.now() >= cap.t_last:
             self._wait_done(cap.acked, self.grace_wall_s)
         with self._lock:
             self._capture = None
@@ -274,15 +303,22 @@ class SensorClient:
             self._status.clear()
         for sid in self.ids:
             self._send(sid, p.StatusRequest())
+        self._sync()
         deadline = time.monotonic() + (self.ack_timeout if timeout is None else timeout)
         with self._event:
             while len(self._status) < len(self.ids) and time.monotonic() < deadline:
                 self._event.wait(max(0.0, deadline - time.monotonic()))
             return {sid: self._status.get(sid) for sid in self.ids}
 
+    def _sync(self) -> None:
+        if self._lockstep:
+            self.clock.sync()
+
     def close(self) -> None:
         self._closed.set()
         self._thread.join(timeout=2.0)
+        if self._lockstep:
+            self.clock.detach(self.address)
         self._sock.close()
         if self._on_close is not None:
             self._on_close()

@@ -5,6 +5,9 @@ frame k at t0 + k / rate from `frame_source(seq, t)`, sends each as one esp-rada
 leaves the clock. `loss` drops a frame on the wire (the sequence number still counts, as on a real
 radio). A `fault` object may rewrite what goes out: `fault.outgoing(payload, seq) -> list[bytes]`
 (empty: drop, two: duplicate, ...); every frame passes through `_send_frame`.
+
+On a lockstep SimClock the server's socket is an attached endpoint of the clock: it posts every datagram
+it sends and reports every one it has handled, so the clock's barrier knows when nothing is in flight.
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ class SensorServer:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, port))
         self._sock.settimeout(0.05)
+        self._ledger = getattr(clock, "lockstep", False)
+        if self._ledger:
+            clock.attach(self.address)
         self._closed = threading.Event()
         self._lock = threading.Lock()
         self._seq = 0  # like a real sensor: counts every frame since boot
@@ -55,10 +61,17 @@ class SensorServer:
         return self._sock.getsockname()
 
     def _reply(self, msg: p.Message, addr: tuple[str, int]) -> None:
+        self._sendto(p.encode(msg), addr)
+
+    def _sendto(self, payload: bytes, addr: tuple[str, int]) -> bool:
+        counted = self._ledger and self.clock.post(addr)
         try:
-            self._sock.sendto(p.encode(msg), addr)
-        except OSError:
-            pass  # closed or unreachable: UDP gives no guarantee anyway
+            self._sock.sendto(payload, addr)
+            return True
+        except OSError:  # closed or unreachable: UDP gives no guarantee anyway
+            if counted:
+                self.clock.handled(addr)
+            return False
 
     def _serve(self) -> None:
         while not self._closed.is_set():
@@ -69,21 +82,28 @@ class SensorServer:
             except OSError:
                 break
             try:
-                msg = p.decode(data)
-            except p.ProtocolError as exc:
-                self._reply(p.Error(str(exc)), addr)
-                continue
-            if isinstance(msg, p.Start):
-                self._start(msg, addr)
-                self._reply(p.Ack("START", msg.capture_id), addr)
-            elif isinstance(msg, p.Stop):
-                self._stop(msg.capture_id)
-                self._reply(p.Ack("STOP", msg.capture_id), addr)
-            elif isinstance(msg, p.StatusRequest):
-                with self._lock:
-                    busy = self._capture is not None and self._capture[2].is_alive()
-                    cid = self._capture[0] if self._capture else None
-                    self._reply(p.Status(self.sensor_id, "capturing" if busy else "idle", cid, self._sent), addr)
+                self._handle(data, addr)
+            finally:
+                if self._ledger and self.clock.attached(addr):
+                    self.clock.handled(self.address)
+
+    def _handle(self, data: bytes, addr: tuple[str, int]) -> None:
+        try:
+            msg = p.decode(data)
+        except p.ProtocolError as exc:
+            self._reply(p.Error(str(exc)), addr)
+            return
+        if isinstance(msg, p.Start):
+            self._start(msg, addr)
+            self._reply(p.Ack("START", msg.capture_id), addr)
+        elif isinstance(msg, p.Stop):
+            self._stop(msg.capture_id)
+            self._reply(p.Ack("STOP", msg.capture_id), addr)
+        elif isinstance(msg, p.StatusRequest):
+            with self._lock:
+                busy = self._capture is not None and self._capture[2].is_alive()
+                cid = self._capture[0] if self._capture else None
+                self._reply(p.Status(self.sensor_id, "capturing" if busy else "idle", cid, self._sent), addr)
 
     def _start(self, msg: p.Start, addr: tuple[str, int]) -> None:
         with self._lock:
@@ -159,18 +179,17 @@ class SensorServer:
         if self.loss and self._rng.random() < self.loss:
             self.dropped += 1
             return
-        sendto = self._sock.sendto
         for payload in payloads:
-            try:
-                sendto(payload, addr)
-                self.sent_datagrams += 1
-            except OSError:
+            if not self._sendto(payload, addr):
                 return
+            self.sent_datagrams += 1
 
     def close(self) -> None:
         self._stop(None)
         self._closed.set()
         self._thread.join(timeout=2.0)
+        if self._ledger:
+            self.clock.detach(self.address)
         self._sock.close()
 
     def __enter__(self) -> SensorServer:
