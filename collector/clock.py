@@ -30,6 +30,15 @@ class Clock(Protocol):
     def sleep(self, dt: float) -> None: ...
 
 
+class Peer(Protocol):
+    """A process that simulates part of the world on its own copy of the clock (collector.sim.sensorproc):
+    `start(t)` asks it to catch up with t (without waiting), `catch_up(t)` waits until it has."""
+
+    def start(self, t: float) -> None: ...
+
+    def catch_up(self, t: float) -> None: ...
+
+
 class WallClock:
     """Monotonic wall time, in seconds since construction."""
 
@@ -62,7 +71,11 @@ class SimClock:
         self._waiting: dict[int, float] = {}  # participant token -> time it waits for
         self._participants: set[int] = set()
         self._next_token = 0
-        self._in_flight: dict[Address, int] = {}  # attached endpoint -> datagrams posted to it, not yet handled
+        # attached endpoint -> [datagrams posted to it, datagrams it handled], both cumulative; the barrier
+        # waits for the local ones to balance (a remote one is balanced by the peer process that owns it)
+        self._ledger: dict[Address, list[int]] = {}
+        self._local: set[Address] = set()
+        self._peers: list[Peer] = []
         self.stalls = 0
 
     @property
@@ -85,30 +98,57 @@ class SimClock:
         if self.speed is not None:
             time.sleep(dt / self.speed)
             return
+        self._barrier()
         with self._cond:
-            self._barrier()
             self._t += dt
             self._cond.notify_all()
+        for peer in self._peers:  # a peer process works on the step while this one does its own
+            peer.start(self._t)
 
     def sync(self) -> None:
         """Block until the simulated world has caught up with now: every participant waits for a later
-        time (or left), and every datagram posted between attached endpoints was handled. No-op in real time."""
+        time (or left), every peer process caught up, and every datagram posted to a local endpoint was
+        handled. No-op in real time."""
         if self.speed is not None:
             return
+        self._barrier()
+
+    def advance_to(self, t: float) -> None:
+        """A peer process's clock: catch up, then move to t (never back)."""
+        self._barrier()
         with self._cond:
-            self._barrier()
+            self._t = max(self._t, float(t))
+            self._cond.notify_all()
+
+    def add_peer(self, peer: Peer) -> None:
+        self._peers.append(peer)
+
+    def remove_peer(self, peer: Peer) -> None:
+        if peer in self._peers:
+            self._peers.remove(peer)
 
     def _barrier(self) -> None:
-        deadline = time.monotonic() + self.STALL_WALL_S
-        while not (self._all_idle() and not any(self._in_flight.values())):
-            left = deadline - time.monotonic()
-            if left <= 0:
-                self.stalls += 1
-                log.error("SimClock: the simulated world did not catch up with t=%.3f in %.0f wall seconds "
-                          "(participants waiting %s, datagrams in flight %s): moving on", self._t,
-                          self.STALL_WALL_S, self._waiting, self._in_flight)
-                return
-            self._cond.wait(left)
+        self._wait_local()
+        if self._peers:
+            for peer in self._peers:
+                peer.catch_up(self._t)
+            self._wait_local()
+
+    def _wait_local(self) -> None:
+        with self._cond:
+            deadline = time.monotonic() + self.STALL_WALL_S
+            while not (self._all_idle() and self._balanced()):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.stalls += 1
+                    log.error("SimClock: the simulated world did not catch up with t=%.3f in %.0f wall seconds "
+                              "(participants waiting %s, ledger %s): moving on", self._t, self.STALL_WALL_S,
+                              self._waiting, self._ledger)
+                    return
+                self._cond.wait(left)
+
+    def _balanced(self) -> bool:
+        return all(self._ledger[a][0] <= self._ledger[a][1] for a in self._local)
 
     def jump(self, dt: float) -> None:
         """Move time by dt without waiting for anyone (fault injection: a clock jump)."""
@@ -156,35 +196,71 @@ class SimClock:
 
     # -- endpoints (sockets whose datagrams the barrier waits for) -----------------------------------
 
-    def attach(self, address: Address) -> None:
-        """Count datagrams sent to this socket address (a simulated sensor's or the host client's)."""
+    def attach(self, address: Address, local: bool = True) -> None:
+        """Count datagrams sent to this socket address (a simulated sensor's or the host client's). The
+        barrier waits for a local endpoint's datagrams; a remote one (a socket of a peer process) is
+        only counted, for the peer."""
         with self._cond:
-            self._in_flight.setdefault(tuple(address), 0)
+            key = tuple(address)
+            self._ledger.setdefault(key, [0, 0])
+            if local:
+                self._local.add(key)
 
     def detach(self, address: Address) -> None:
         with self._cond:
-            self._in_flight.pop(tuple(address), None)
+            key = tuple(address)
+            self._ledger.pop(key, None)
+            self._local.discard(key)
             self._cond.notify_all()
 
     def attached(self, address: Address) -> bool:
-        return tuple(address) in self._in_flight
+        return tuple(address) in self._ledger
 
     def post(self, to: Address, n: int = 1) -> bool:
         """n datagrams are about to be sent to `to`; True if they count (`to` is attached)."""
         with self._cond:
-            key = tuple(to)
-            if key not in self._in_flight:
+            entry = self._ledger.get(tuple(to))
+            if entry is None:
                 return False
-            self._in_flight[key] += n
+            entry[0] += n
             return True
 
     def handled(self, at: Address, n: int = 1) -> None:
         """The receiver at `at` has handled n datagrams from an attached endpoint (or a post was not sent)."""
         with self._cond:
-            key = tuple(at)
-            if key in self._in_flight:
-                self._in_flight[key] = max(0, self._in_flight[key] - n)
+            entry = self._ledger.get(tuple(at))
+            if entry is not None:
+                entry[1] += n
                 self._cond.notify_all()
+
+    def wait_posted(self, address: Address) -> None:
+        """A receiver about to handle a datagram from an attached endpoint: wait until the datagram is known to
+        have been posted. In one process it always is; a peer process learns of the host's datagrams with the
+        host's time, so a command is handled at the simulated time it was sent, never before."""
+        with self._cond:
+            entry = self._ledger.get(tuple(address))
+            deadline = time.monotonic() + self.STALL_WALL_S
+            while entry is not None and entry[0] <= entry[1] and time.monotonic() < deadline:
+                self._cond.wait(deadline - time.monotonic())
+                entry = self._ledger.get(tuple(address))
+
+    def ledger(self, address: Address) -> tuple[int, int]:
+        """(posted, handled) so far for an attached endpoint."""
+        with self._cond:
+            posted, handled = self._ledger.get(tuple(address), (0, 0))
+            return posted, handled
+
+    def set_ledger(self, address: Address, posted: int | None = None, handled: int | None = None) -> None:
+        """A peer's totals for an endpoint: what it posted to ours, or what its endpoint handled of ours."""
+        with self._cond:
+            entry = self._ledger.get(tuple(address))
+            if entry is None:
+                return
+            if posted is not None:
+                entry[0] = max(entry[0], posted)
+            if handled is not None:
+                entry[1] = max(entry[1], handled)
+            self._cond.notify_all()
 
     def _all_idle(self) -> bool:
         return all(self._waiting.get(p, -1.0) > self._t for p in self._participants)

@@ -86,9 +86,27 @@ def _positions(grid: Grid) -> dict[int, dict]:
 
 def _sim_sensors(*, grid: Grid, clock: Clock, links: tuple[SensorLink, ...], on_frame: FrameSink | None,
                  truth: TruePose, world: Any = None, faults: FaultPlan | None = None) -> Sensors:
-    """Simulated ESP32-S3s: UDP servers on 127.0.0.1 fed by the simulated world, read by the UDP client."""
+    """Simulated ESP32-S3s: UDP servers on 127.0.0.1 fed by the simulated world, read by the UDP client. On the
+    lockstep clock they run in their own process (collector/sim/sensorproc.py; CIUAV_SIM_SENSORS=thread keeps
+    them in this one), with a fault plan or a real-time clock in this process's threads."""
+    import os
+
     from collector.sim.sensors import SimSensors
 
+    if faults is None and getattr(clock, "lockstep", False) and os.environ.get("CIUAV_SIM_SENSORS") != "thread":
+        from collector.sim.sensorproc import SensorProcess, history_of
+
+        rows = history_of(truth)
+        if rows is not None:
+            proc = SensorProcess(grid, rows, clock, world)
+            try:
+                client = SensorClient(proc.addresses, clock, kind="sim", simulated=True, info=_positions(grid),
+                                      on_frame=on_frame, on_close=proc.close)
+            except BaseException:
+                proc.close()
+                raise
+            proc.set_host(client.address)
+            return client
     sim = SimSensors(grid, truth, clock, world, faults=faults)
     return SensorClient(sim.addresses, clock, kind="sim", simulated=True, info=_positions(grid), on_frame=on_frame,
                         on_close=sim.close)

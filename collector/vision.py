@@ -93,6 +93,9 @@ class MarkerDetector:
         corners, ids, _ = self.detector.detectMarkers(image)
         ids = normalize_ids(ids)
         keep = [i for i, mid in enumerate(ids) if int(mid) in self.known_ids]
+        # OpenCV decodes candidates in parallel threads, so the order it lists markers in depends on thread
+        # scheduling; the pose (and so a seeded simulated flight) must not: sort by id, then position.
+        keep.sort(key=lambda i: (int(ids[i]), *np.asarray(corners[i], float).reshape(-1).tolist()))
         return [corners[i] for i in keep], ids[keep]
 
     def detect(self, image: np.ndarray, attitude_hint: tuple[float, float] | None = None) -> VisionFix | None:

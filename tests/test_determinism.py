@@ -1,5 +1,6 @@
 """A seed fixes the whole simulated run: every capture column (CSI, host times, labels, true pose) and the
-meta stats repeat bit for bit, also when a CPU hog competes with the run for the processor."""
+meta stats repeat bit for bit, whatever the process layout (the simulated sensors in their own process, or
+in the mission's) and also when CPU hogs compete with the run for the processor."""
 
 from __future__ import annotations
 
@@ -25,8 +26,9 @@ def _stats(run_dir: Path) -> dict:
     return meta["status_info"]["stats"]
 
 
-def test_seeded_quick_run_repeats_bit_for_bit_under_load(tmp_path):
-    quiet = fly(tmp_path / "quiet", seed=3).run_dir
+def test_seeded_quick_run_repeats_bit_for_bit_under_load(tmp_path, monkeypatch):
+    quiet = fly(tmp_path / "quiet", seed=3).run_dir  # sensors in their own process
+    monkeypatch.setenv("CIUAV_SIM_SENSORS", "thread")
     hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(2)]
     try:
         loaded = fly(tmp_path / "loaded", seed=3).run_dir

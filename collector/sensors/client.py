@@ -246,9 +246,12 @@ class SensorClient:
         """True once every acknowledged sensor sent DONE. When the last frame is due, the DONEs are on the
         wire: the first such poll gives them up to `grace_wall_s` wall seconds (once per capture)."""
         cap = self._active()
-        self._sync()
         if self._handshake:  # the barrier: every DONE sent up to now has been handled
+            if self.clock.now() < cap.t_last and cap.acked:
+                return False  # a DONE follows the last frame: no barrier before that is due
+            self._sync()
             return self._all_done(cap.acked)
+        self._sync()
         if self._all_done(cap.acked):
             return True
         if not cap.graced and self.clock.now() >= cap.t_last:

@@ -81,10 +81,13 @@ class SensorServer:
                 continue
             except OSError:
                 break
+            counted = self._ledger and self.clock.attached(addr)
+            if counted:
+                self.clock.wait_posted(self.address)
             try:
                 self._handle(data, addr)
             finally:
-                if self._ledger and self.clock.attached(addr):
+                if counted:
                     self.clock.handled(self.address)
 
     def _handle(self, data: bytes, addr: tuple[str, int]) -> None:

@@ -1,0 +1,194 @@
+"""The simulated sensors in their own process: the host's second core computes the CSI.
+
+`SensorProcess` forks a child that runs `SimSensors` (the same UDP servers and world as in-process) on its
+own lockstep `SimClock`, and is a *peer* of the host's clock (collector.clock.Peer): whenever host time
+moves to t, the host ships the drone's new true-pose history rows (t, x, y, z, yaw, pitch, roll at the
+physics rate) down a pipe and the child moves its clock to t, so its sensors send every frame due by then
+while the host runs its own control step. The host's clock barrier then waits for the child's answer: how
+many datagrams it has sent to the host (the barrier waits until the client handled them all) and how many
+of the host's it has handled. The child interpolates the pose exactly as `SimTello.true_pose` does, from the
+same rows, so a run is the same bit for bit in either layout (tests/test_determinism.py).
+
+Only for a lockstep clock, a `SimTello` truth and no fault plan (fault counters live in the host); every
+other case keeps the in-process sensors.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from collector.clock import SimClock
+from collector.grid import Grid
+from collector.sim.world import WorldSettings
+
+log = logging.getLogger("ciuav.sim.sensorproc")
+Address = tuple[str, int]
+HISTORY_S = 130.0  # poses the child keeps (the drone keeps 120 s)
+
+
+def history_of(truth: Any) -> Callable[[float], np.ndarray] | None:
+    """`rows(after_t)`: the simulated drone's true-pose rows newer than after_t, physics advanced to now;
+    None when `truth` is not a SimTello's `true_pose` (a kinematic mover, a wrapped drone)."""
+    drone = getattr(truth, "__self__", None)
+    if drone is None or not hasattr(drone, "_hist") or getattr(truth, "__name__", "") != "true_pose":
+        return None
+
+    def rows(after_t: float) -> np.ndarray:
+        with drone._lock:  # the drone's own history buffer (collector.sim.drone): read, never written here
+            drone.true_pose(drone.clock.now())  # advances the physics to now
+            h = drone._hist[: drone._hist_n]
+            return h[int(np.searchsorted(h[:, 0], after_t, side="right")):].copy()
+
+    return rows
+
+
+class _Truth:
+    """The drone's pose at time t from shipped rows, the arithmetic of SimTello.true_pose_full."""
+
+    def __init__(self) -> None:
+        self.h = np.zeros((0, 7))
+
+    def add(self, rows: np.ndarray) -> None:
+        if len(rows):
+            h = np.concatenate([self.h, rows])
+            self.h = h[int(np.searchsorted(h[:, 0], h[-1, 0] - HISTORY_S)):]
+
+    def __call__(self, t: float) -> tuple[float, float, float, float]:
+        h = self.h
+        if not len(h) or t < h[0, 0] - 1e-9:
+            raise ValueError(f"true_pose: t={t:.3f} is before the shipped history")
+        i = int(np.searchsorted(h[:, 0], t))
+        if i >= len(h):
+            row = h[-1, 1:]
+        elif i == 0:
+            row = h[0, 1:]
+        else:
+            w = (t - h[i - 1, 0]) / (h[i, 0] - h[i - 1, 0])
+            row = h[i - 1, 1:] + w * (h[i, 1:] - h[i - 1, 1:])
+        return float(row[0]), float(row[1]), float(row[2]), float(row[3])
+
+
+def _child(conn: Any, host_end: Any, grid: Grid, settings: WorldSettings, start: float) -> None:
+    from collector.sim.sensors import SimSensors
+
+    host_end.close()  # the fork's copy of the host's end: without it, the host's death reads as EOF here
+
+    clock = SimClock(start=start)
+    truth = _Truth()
+    sim = SimSensors(grid, truth, clock, settings)
+    host: Address | None = None
+    conn.send(("addresses", sim.addresses))
+    try:
+        while True:
+            try:
+                msg = conn.recv()
+            except EOFError:  # the host is gone
+                break
+            kind = msg[0]
+            if kind == "host":
+                host = tuple(msg[1])
+                clock.attach(host, local=False)  # counted for the host; the host's barrier waits for it
+                conn.send(("ok",))
+            elif kind == "step":
+                _, t, rows, posted = msg
+                truth.add(rows)
+                clock.advance_to(t)
+                for addr, n in posted.items():  # the host's datagrams up to t: the servers may handle them now
+                    clock.set_ledger(addr, posted=n)
+                clock.sync()
+                handled = {addr: clock.ledger(addr)[1] for addr in posted}
+                conn.send(("at", t, clock.ledger(host)[0] if host else 0, handled, clock.stalls))
+            elif kind == "close":
+                break
+    finally:
+        sim.close()
+        try:
+            conn.send(("closed",))
+            conn.close()
+        except OSError:
+            pass  # the host is gone
+
+
+class SensorProcess:
+    """The host side of the simulated sensors' process: a clock peer, and the sensors' addresses."""
+
+    def __init__(self, grid: Grid, rows: Callable[[float], np.ndarray], clock: SimClock,
+                 settings: WorldSettings | None = None):
+        self.clock, self._rows = clock, rows
+        ctx = mp.get_context("fork")  # the child inherits the grid and settings; it imports nothing new
+        self._conn, child = ctx.Pipe()
+        args = (child, self._conn, grid, settings or WorldSettings(), clock.now())
+        self._proc = ctx.Process(target=_child, args=args, name="sim-sensors", daemon=True)
+        self._proc.start()
+        child.close()
+        _, addresses = self._conn.recv()
+        self.addresses: dict[int, Address] = {sid: tuple(a) for sid, a in addresses.items()}
+        for addr in self.addresses.values():
+            clock.attach(addr, local=False)  # the host posts to them; the child reports what they handled
+        self._host: Address | None = None
+        self._shipped_t = -np.inf
+        self._sent_t: float | None = None
+        self._sent_posted: dict[Address, int] = {}
+        self._outstanding = 0
+        self.child_stalls = 0
+        clock.add_peer(self)
+
+    def set_host(self, host: Address) -> None:
+        """The host client's address (an attached endpoint of the host's clock): the child counts what it
+        sends there."""
+        self._host = tuple(host)
+        self._conn.send(("host", self._host))
+        self._conn.recv()
+
+    # -- collector.clock.Peer -------------------------------------------------------------------
+
+    def start(self, t: float) -> None:
+        rows = self._rows(self._shipped_t)
+        if len(rows):
+            self._shipped_t = float(rows[-1, 0])
+        self._sent_posted = {addr: self.clock.ledger(addr)[0] for addr in self.addresses.values()}
+        self._conn.send(("step", t, rows, self._sent_posted))
+        self._sent_t = t
+        self._outstanding += 1
+
+    def catch_up(self, t: float) -> None:
+        while True:
+            while self._outstanding:
+                self._apply(self._conn.recv())
+                self._outstanding -= 1
+            posted = {addr: self.clock.ledger(addr)[0] for addr in self.addresses.values()}
+            if self._sent_t is not None and self._sent_t >= t and posted == self._sent_posted:
+                return
+            self.start(t)  # time moved, or the host sent the sensors something since: one more round
+
+    def _apply(self, reply: tuple) -> None:
+        _, _t, to_host, handled, stalls = reply
+        self.child_stalls = stalls
+        if self._host is not None:
+            self.clock.set_ledger(self._host, posted=to_host)
+        for addr, n in handled.items():
+            self.clock.set_ledger(addr, handled=n)
+
+    def close(self) -> None:
+        self.clock.remove_peer(self)
+        try:
+            while self._outstanding:
+                self._conn.recv()
+                self._outstanding -= 1
+            self._conn.send(("close",))
+            self._conn.recv()
+        except (EOFError, OSError, BrokenPipeError):
+            pass
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            log.warning("simulated sensors' process did not stop: terminating it")
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        for addr in self.addresses.values():
+            self.clock.detach(addr)
+        self._conn.close()
