@@ -30,7 +30,8 @@ RULES = (  # (component, substrings of a frame's "function (file:line)")
 )
 
 
-IDLE_LEAVES = ("_serve (", "_receive (", "wait_until (", "wait (", "_barrier (")  # blocked in recvfrom / a wait
+IDLE_LEAVES = ("_serve (", "_receive (", "wait_until (", "wait (", "_barrier (", "_recv (", "_recv_bytes (", "recv (",
+               "poll (", "_poll (", "select (")  # blocked in recvfrom, a pipe, a wait
 
 
 def classify(stack: list[str]) -> str:

@@ -310,10 +310,12 @@ class Rig:
 
     @functools.cached_property
     def estimator(self) -> PoseEstimator:
-        from collector.vision import EstimatorConfig, MarkerDetector, PoseEstimator
+        from collector.vision import SIM_THRESHOLD_WINDOWS, EstimatorConfig, MarkerDetector, PoseEstimator
 
         profile = self.drone.profile if self.drone is not None else TELLO
-        detector = MarkerDetector(self.grid.aruco, profile.camera, camera_offset=profile.camera_offset)
+        # the simulated camera's evenly lit floor needs one threshold pass; real (and emulated) video keeps two
+        windows = {"threshold_windows": SIM_THRESHOLD_WINDOWS} if self.drone is self.sim_drone is not None else {}
+        detector = MarkerDetector(self.grid.aruco, profile.camera, camera_offset=profile.camera_offset, **windows)
         return PoseEstimator(detector, EstimatorConfig())
 
     def close(self) -> None:
