@@ -92,6 +92,7 @@ def test_lost_sensor_replies_are_resent(tmp_path, fence, monkeypatch):
         return real(self, msg, addr)
 
     monkeypatch.setattr(SensorServer, "_reply", reply)
+    monkeypatch.setenv("CIUAV_SIM_SENSORS", "thread")  # the patched servers (and the count) in this process
     resends = _count_client_stats(monkeypatch)
     result = fly(tmp_path)
     outcome("30 % of sensor ACKs lost", result, acks_dropped=dropped["n"], start_resends=resends["start_resends"])

@@ -64,6 +64,7 @@ class SensorClient:
         self.retries = retries
         self.grace_wall_s = grace_wall_s
         self.kind, self.simulated, self._info = kind, simulated, info or {}
+        self._batch = simulated  # CSIB datagrams (docs/sensor-protocol.md): our simulated sensors only
         self._on_frame_sink, self._on_close = on_frame, on_close
         self._addresses = {sid: (socket.gethostbyname(host), int(port)) for sid, (host, port) in sensors.items()}
         self.ids = tuple(sorted(self._addresses))
@@ -121,6 +122,17 @@ class SensorClient:
         if p.is_csi(data):
             self._on_frame(sid, data)
             return
+        if self._batch and p.is_batch(data):
+            try:
+                lines = p.decode_batch(data)
+            except p.ProtocolError as exc:
+                with self._lock:
+                    self.errors.append((sid, str(exc)))
+                return
+            host_time = self.clock.now()
+            for line in lines:
+                self._on_frame(sid, line, host_time)
+            return
         try:
             msg = p.decode(data)
         except p.ProtocolError as exc:
@@ -138,8 +150,8 @@ class SensorClient:
                 self.errors.append((sid, msg.reason))
             self._event.notify_all()
 
-    def _on_frame(self, sid: int, data: bytes) -> None:
-        frame = parse_line(data, sensor_id=sid, host_time=self.clock.now())
+    def _on_frame(self, sid: int, data: bytes, host_time: float | None = None) -> None:
+        frame = parse_line(data, sensor_id=sid, host_time=self.clock.now() if host_time is None else host_time)
         if self._on_frame_sink is not None:
             self._stream(sid, frame)
             return
@@ -226,7 +238,7 @@ class SensorClient:
 
     def start_capture(self, capture_id: str, n: int, rate_hz: float) -> set[int]:
         """START on every sensor; returns the sensors that acknowledged. Frames are collected from now on."""
-        msg = p.Start(p.check_capture_id(capture_id), n, rate_hz)
+        msg = p.Start(p.check_capture_id(capture_id), n, rate_hz, self._batch)
         p.encode(msg)  # validate before touching any state
         sids = list(self.ids)
         t_start = self.clock.now()

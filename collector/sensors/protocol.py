@@ -1,9 +1,11 @@
 """The host <-> sensor UDP protocol: one ASCII message per datagram (docs/sensor-protocol.md).
 
-host -> sensor:  START <capture_id> <n_frames> <rate_hz> | STOP <capture_id> | STATUS
+host -> sensor:  START <capture_id> <n_frames> <rate_hz> [batch] | STOP <capture_id> | STATUS
 sensor -> host:  ACK START <capture_id> | ACK STOP <capture_id> | DONE <capture_id> <sent>
                  | STATUS <sensor_id> <state> <capture_id or -> <sent> | ERR <reason>
                  | one esp-radar CSI line (30 columns, with gains) per frame
+                 | CSIB <k> and k CSI lines, newline separated (only after START ... batch: the extension
+                   for simulated sensors, which produce many frames at one simulated moment)
 Pure functions, no I/O.
 """
 
@@ -13,6 +15,7 @@ import re
 from dataclasses import dataclass
 
 MAX_DATAGRAM = 65507
+MAX_BATCH = 64  # CSI lines per CSIB datagram (an esp-radar line is ~600 bytes: well inside MAX_DATAGRAM)
 _ID = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 
 
@@ -25,6 +28,7 @@ class Start:
     capture_id: str
     n_frames: int
     rate_hz: float
+    batch: bool = False  # the host reads CSIB datagrams (simulated sensors only; real ones send one line each)
 
 
 @dataclass(frozen=True)
@@ -75,12 +79,32 @@ def is_csi(datagram: bytes) -> bool:
     return datagram.startswith(b"CSI_DATA")
 
 
+def is_batch(datagram: bytes) -> bool:
+    return datagram.startswith(b"CSIB ")
+
+
+def encode_batch(lines: list[bytes]) -> bytes:
+    """One CSIB datagram: a header with the line count, then the CSI lines, newline separated."""
+    if not 0 < len(lines) <= MAX_BATCH:
+        raise ProtocolError(f"CSIB carries 1-{MAX_BATCH} lines, got {len(lines)}")
+    return b"\n".join([b"CSIB %d" % len(lines), *lines])
+
+
+def decode_batch(datagram: bytes) -> list[bytes]:
+    """The CSI lines of a CSIB datagram; raises ProtocolError if the header or the count is wrong."""
+    parts = datagram.split(b"\n")
+    head = parts[0].split()
+    if len(head) != 2 or head[0] != b"CSIB" or not head[1].isdigit() or int(head[1]) != len(parts) - 1:
+        raise ProtocolError(f"bad CSIB datagram: header {parts[0][:40]!r}, {len(parts) - 1} lines")
+    return parts[1:]
+
+
 def encode(msg: Message) -> bytes:
     match msg:
-        case Start(cid, n, rate):
+        case Start(cid, n, rate, batch):
             if n < 0 or not rate > 0:
                 raise ProtocolError(f"START needs n_frames >= 0 and rate_hz > 0, got {n}, {rate}")
-            text = f"START {check_capture_id(cid)} {int(n)} {float(rate):g}"
+            text = f"START {check_capture_id(cid)} {int(n)} {float(rate):g}" + (" batch" if batch else "")
         case Stop(cid):
             text = f"STOP {check_capture_id(cid)}"
         case StatusRequest():
@@ -108,11 +132,11 @@ def decode(datagram: bytes) -> Message:
         raise ProtocolError("empty datagram")
     head, args = parts[0], parts[1:]
     try:
-        if head == "START" and len(args) == 3:
+        if head == "START" and (len(args) == 3 or len(args) == 4 and args[3] == "batch"):
             n, rate = int(args[1]), float(args[2])
             if n < 0 or not rate > 0:
                 raise ProtocolError(f"START needs n_frames >= 0 and rate_hz > 0, got {args[1:]}")
-            return Start(check_capture_id(args[0]), n, rate)
+            return Start(check_capture_id(args[0]), n, rate, len(args) == 4)
         if head == "STOP" and len(args) == 1:
             return Stop(check_capture_id(args[0]))
         if head == "STATUS" and not args:

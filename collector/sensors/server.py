@@ -156,11 +156,15 @@ class SensorServer:
                     frames = self.batch_source(seqs, times)
                 else:
                     frames = [self.frame_source(q, tj) for q, tj in zip(seqs, times, strict=True)]
+                batch: list[bytes] | None = [] if msg.batch and self.fault is None else None
                 for seq, frame in zip(seqs, frames, strict=True):
                     if frame is None:  # the source lost this packet (its own radio model)
                         self.dropped += 1
                     else:
-                        self._send_frame(addr, frame, seq)
+                        self._send_frame(addr, frame, seq, batch)
+                for i in range(0, len(batch or ()), p.MAX_BATCH):
+                    if self._sendto(p.encode_batch(batch[i:i + p.MAX_BATCH]), addr):
+                        self.sent_datagrams += 1
                 with self._lock:
                     self._sent += len(times)
                 k = k_end
@@ -171,8 +175,9 @@ class SensorServer:
             if token is not None:
                 self.clock.leave(token)
 
-    def _send_frame(self, addr: tuple[str, int], frame: CsiFrame, seq: int) -> None:
-        """The one send path for CSI frames: sequence number, loss and fault injection.
+    def _send_frame(self, addr: tuple[str, int], frame: CsiFrame, seq: int, batch: list[bytes] | None = None) -> None:
+        """The one send path for CSI frames: sequence number, loss and fault injection. With `batch` (a START
+        that asked for CSIB, no fault hook), the line joins the batch the caller sends once all are made.
 
         The line carries `seq` in place of `frame.seq` (no copy of the frame: ~900k of these per simulated
         mission); the sensor id is not on the wire, the receiver knows it from the address.
@@ -181,6 +186,9 @@ class SensorServer:
         payloads = (payload,) if self.fault is None else self.fault.outgoing(payload, seq)
         if self.loss and self._rng.random() < self.loss:
             self.dropped += 1
+            return
+        if batch is not None:
+            batch.append(payload)
             return
         for payload in payloads:
             if not self._sendto(payload, addr):
