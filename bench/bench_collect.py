@@ -26,15 +26,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from profile_components import components  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-RUNNER = """
-import json, sys, time
-from pathlib import Path
-from collector.collect import CollectOptions, collect
-t0 = time.perf_counter()
-r = collect(CollectOptions(grid=Path(sys.argv[1]), out=Path(sys.argv[2]), progress=False, rerun=sys.argv[3] == '1'))
-print('BENCH ' + json.dumps({'wall': time.perf_counter() - t0, 'summary': r.summary}))
-"""
-
+RUNNER = ("import json, sys, time; from pathlib import Path; from collector.collect import CollectOptions, collect; "
+          "t0 = time.perf_counter(); r = collect(CollectOptions(grid=Path(sys.argv[1]), out=Path(sys.argv[2]), "
+          "progress=False, rerun=sys.argv[3] == '1')); "
+          "print('BENCH ' + json.dumps({'wall': time.perf_counter() - t0, 'summary': r.summary}))")  # one line:
+# py-spy's raw profile names each process by its command line, one record per line
 
 def run_one(checkout: Path, grid: Path, rerun: bool, py_spy: str | None, rate: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
