@@ -5,22 +5,38 @@ hardware that is the wall clock. In the simulator it is a `SimClock`:
 
 - `SimClock()` (the default) runs as fast as the machine allows, in lockstep: `sleep(dt)` moves
   time forward at once, but only after every *participant* (a simulated sensor thread that
-  produces frames on its own schedule) has done all the work due up to the current time. So a
-  simulated 10 s capture takes a fraction of a second and no frame is ever late.
+  produces frames on its own schedule) has done all the work due up to the current time and every
+  datagram between *endpoints* (the simulated sensors' and the host client's sockets) has been
+  handled by its receiver. So a simulated 10 s capture takes a fraction of a second, no frame is
+  ever late, and a seeded run is the same bit for bit whatever the machine's load: nothing waits on
+  the wall clock (`sync` is that barrier; see docs/sensor-protocol.md, "Clock").
 - `SimClock(speed=1.0)` follows the wall clock (scaled by `speed`): real time on request.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from typing import Protocol
+
+log = logging.getLogger("ciuav.clock")
+Address = tuple[str, int]
 
 
 class Clock(Protocol):
     def now(self) -> float: ...
 
     def sleep(self, dt: float) -> None: ...
+
+
+class Peer(Protocol):
+    """A process that simulates part of the world on its own copy of the clock (collector.sim.sensorproc):
+    `start(t)` asks it to catch up with t (without waiting), `catch_up(t)` waits until it has."""
+
+    def start(self, t: float) -> None: ...
+
+    def catch_up(self, t: float) -> None: ...
 
 
 class WallClock:
@@ -40,9 +56,10 @@ class WallClock:
 class SimClock:
     """Simulated time shared by the simulated world, drone and sensors."""
 
-    # How long `sleep` waits (wall seconds) for a participant that neither works nor waits:
-    # a stuck thread slows the simulation down but never deadlocks it.
-    PARTICIPANT_TIMEOUT = 2.0
+    # A barrier that has not opened after this many wall seconds is a bug (a participant stuck, a
+    # datagram gone): it is logged and counted in `stalls`, then time moves on. It is no timing: under
+    # any load the barrier opens long before, so it never decides what a seeded run does.
+    STALL_WALL_S = 60.0
 
     def __init__(self, speed: float | None = None, start: float = 0.0):
         if speed is not None and speed <= 0:
@@ -54,10 +71,21 @@ class SimClock:
         self._waiting: dict[int, float] = {}  # participant token -> time it waits for
         self._participants: set[int] = set()
         self._next_token = 0
+        # attached endpoint -> [datagrams posted to it, datagrams it handled], both cumulative; the barrier
+        # waits for the local ones to balance (a remote one is balanced by the peer process that owns it)
+        self._ledger: dict[Address, list[int]] = {}
+        self._local: set[Address] = set()
+        self._peers: list[Peer] = []
+        self.stalls = 0
 
     @property
     def realtime(self) -> bool:
         return self.speed is not None
+
+    @property
+    def lockstep(self) -> bool:
+        """Time moves only in `sleep`, behind the `sync` barrier (not for `SimClock(speed=...)`)."""
+        return self.speed is None
 
     def now(self) -> float:
         if self.speed is not None:
@@ -70,15 +98,57 @@ class SimClock:
         if self.speed is not None:
             time.sleep(dt / self.speed)
             return
+        self._barrier()
         with self._cond:
-            deadline = time.monotonic() + self.PARTICIPANT_TIMEOUT
-            while not self._all_idle():
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                self._cond.wait(left)
             self._t += dt
             self._cond.notify_all()
+        for peer in self._peers:  # a peer process works on the step while this one does its own
+            peer.start(self._t)
+
+    def sync(self) -> None:
+        """Block until the simulated world has caught up with now: every participant waits for a later
+        time (or left), every peer process caught up, and every datagram posted to a local endpoint was
+        handled. No-op in real time."""
+        if self.speed is not None:
+            return
+        self._barrier()
+
+    def advance_to(self, t: float) -> None:
+        """A peer process's clock: catch up, then move to t (never back)."""
+        self._barrier()
+        with self._cond:
+            self._t = max(self._t, float(t))
+            self._cond.notify_all()
+
+    def add_peer(self, peer: Peer) -> None:
+        self._peers.append(peer)
+
+    def remove_peer(self, peer: Peer) -> None:
+        if peer in self._peers:
+            self._peers.remove(peer)
+
+    def _barrier(self) -> None:
+        self._wait_local()
+        if self._peers:
+            for peer in self._peers:
+                peer.catch_up(self._t)
+            self._wait_local()
+
+    def _wait_local(self) -> None:
+        with self._cond:
+            deadline = time.monotonic() + self.STALL_WALL_S
+            while not (self._all_idle() and self._balanced()):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.stalls += 1
+                    log.error("SimClock: the simulated world did not catch up with t=%.3f in %.0f wall seconds "
+                              "(participants waiting %s, ledger %s): moving on", self._t, self.STALL_WALL_S,
+                              self._waiting, self._ledger)
+                    return
+                self._cond.wait(left)
+
+    def _balanced(self) -> bool:
+        return all(self._ledger[a][0] <= self._ledger[a][1] for a in self._local)
 
     def jump(self, dt: float) -> None:
         """Move time by dt without waiting for anyone (fault injection: a clock jump)."""
@@ -123,6 +193,74 @@ class SimClock:
                 self._cond.wait(0.05)
             self._waiting.pop(token, None)
             return True
+
+    # -- endpoints (sockets whose datagrams the barrier waits for) -----------------------------------
+
+    def attach(self, address: Address, local: bool = True) -> None:
+        """Count datagrams sent to this socket address (a simulated sensor's or the host client's). The
+        barrier waits for a local endpoint's datagrams; a remote one (a socket of a peer process) is
+        only counted, for the peer."""
+        with self._cond:
+            key = tuple(address)
+            self._ledger.setdefault(key, [0, 0])
+            if local:
+                self._local.add(key)
+
+    def detach(self, address: Address) -> None:
+        with self._cond:
+            key = tuple(address)
+            self._ledger.pop(key, None)
+            self._local.discard(key)
+            self._cond.notify_all()
+
+    def attached(self, address: Address) -> bool:
+        return tuple(address) in self._ledger
+
+    def post(self, to: Address, n: int = 1) -> bool:
+        """n datagrams are about to be sent to `to`; True if they count (`to` is attached)."""
+        with self._cond:
+            entry = self._ledger.get(tuple(to))
+            if entry is None:
+                return False
+            entry[0] += n
+            return True
+
+    def handled(self, at: Address, n: int = 1) -> None:
+        """The receiver at `at` has handled n datagrams from an attached endpoint (or a post was not sent)."""
+        with self._cond:
+            entry = self._ledger.get(tuple(at))
+            if entry is not None:
+                entry[1] += n
+                self._cond.notify_all()
+
+    def wait_posted(self, address: Address) -> None:
+        """A receiver about to handle a datagram from an attached endpoint: wait until the datagram is known to
+        have been posted. In one process it always is; a peer process learns of the host's datagrams with the
+        host's time, so a command is handled at the simulated time it was sent, never before."""
+        with self._cond:
+            entry = self._ledger.get(tuple(address))
+            deadline = time.monotonic() + self.STALL_WALL_S
+            while entry is not None and entry[0] <= entry[1] and time.monotonic() < deadline:
+                self._cond.wait(deadline - time.monotonic())
+                entry = self._ledger.get(tuple(address))
+
+    def ledger(self, address: Address) -> tuple[int, int]:
+        """(posted, handled) so far for an attached endpoint."""
+        with self._cond:
+            posted, handled = self._ledger.get(tuple(address), (0, 0))
+            return posted, handled
+
+    def set_ledger(self, address: Address, posted: int | None = None, handled: int | None = None) -> None:
+        """A peer's totals for an endpoint: what it posted to ours, or what its endpoint handled of ours."""
+        with self._cond:
+            entry = self._ledger.get(tuple(address))
+            if entry is None:
+                return
+            if posted is not None:
+                entry[0] = max(entry[0], posted)
+            if handled is not None:
+                entry[1] = max(entry[1], handled)
+            self._cond.notify_all()
 
     def _all_idle(self) -> bool:
         return all(self._waiting.get(p, -1.0) > self._t for p in self._participants)
