@@ -259,15 +259,7 @@ class SimTello:
             h = self._hist[: self._hist_n]
             if t < h[0, 0] - 1e-9:
                 raise ValueError(f"true_pose: t={t:.3f} is before the kept history ({h[0, 0]:.3f}..{h[-1, 0]:.3f})")
-            i = int(np.searchsorted(h[:, 0], t))
-            if i >= len(h):
-                row = h[-1, 1:]
-            elif i == 0:
-                row = h[0, 1:]
-            else:
-                w = (t - h[i - 1, 0]) / (h[i, 0] - h[i - 1, 0])
-                row = h[i - 1, 1:] + w * (h[i, 1:] - h[i - 1, 1:])
-            x, y, z, yaw, pitch, roll = (float(v) for v in row)
+            x, y, z, yaw, pitch, roll = (float(v) for v in pose_at(h, t))
             return x, y, z, wrap_deg(yaw), pitch, roll
 
     def true_velocity_now(self) -> tuple[float, float, float]:
@@ -464,3 +456,16 @@ class SimTello:
 
             self._camera = FloorCamera(self.grid.aruco, self.profile.camera, self.seed)
         return self._camera
+
+
+def pose_at(history: np.ndarray, t: float) -> np.ndarray:
+    """The pose row (everything after the time column) of a time-sorted history at time t: linear between
+    samples, the first or newest row outside them. The simulated sensors' process interpolates with this too,
+    so both process layouts see the same bits."""
+    i = int(np.searchsorted(history[:, 0], t))
+    if i >= len(history):
+        return history[-1, 1:]
+    if i == 0:
+        return history[0, 1:]
+    w = (t - history[i - 1, 0]) / (history[i, 0] - history[i - 1, 0])
+    return history[i - 1, 1:] + w * (history[i, 1:] - history[i - 1, 1:])

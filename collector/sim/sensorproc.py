@@ -24,6 +24,7 @@ import numpy as np
 
 from collector.clock import SimClock
 from collector.grid import Grid
+from collector.sim.drone import pose_at
 from collector.sim.world import WorldSettings
 
 log = logging.getLogger("ciuav.sim.sensorproc")
@@ -62,21 +63,14 @@ class _Truth:
         h = self.h
         if not len(h) or t < h[0, 0] - 1e-9:
             raise ValueError(f"true_pose: t={t:.3f} is before the shipped history")
-        i = int(np.searchsorted(h[:, 0], t))
-        if i >= len(h):
-            row = h[-1, 1:]
-        elif i == 0:
-            row = h[0, 1:]
-        else:
-            w = (t - h[i - 1, 0]) / (h[i, 0] - h[i - 1, 0])
-            row = h[i - 1, 1:] + w * (h[i, 1:] - h[i - 1, 1:])
+        row = pose_at(h, t)
         return float(row[0]), float(row[1]), float(row[2]), float(row[3])
 
 
 def _child(conn: Any, host_end: Any, grid: Grid, settings: WorldSettings, start: float) -> None:
     from collector.sim.sensors import SimSensors
 
-    host_end.close()  # the fork's copy of the host's end: without it, the host's death reads as EOF here
+    host_end.close()  # our copy of the host's end: without closing it, the host's death would not read as EOF
 
     clock = SimClock(start=start)
     truth = _Truth()
@@ -120,7 +114,11 @@ class SensorProcess:
     def __init__(self, grid: Grid, rows: Callable[[float], np.ndarray], clock: SimClock,
                  settings: WorldSettings | None = None):
         self.clock, self._rows = clock, rows
-        ctx = mp.get_context("fork")  # the child inherits the grid and settings; it imports nothing new
+        # Not "fork": forking a process that already runs threads (a flight log writer, a test's leftovers) can
+        # copy a lock some thread held and hang the child before it starts. The fork server is a fresh,
+        # single-threaded process that has imported the simulator once; each child forks from it.
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["collector.sim.sensors", "collector.sim.sensorproc"])
         self._conn, child = ctx.Pipe()
         args = (child, self._conn, grid, settings or WorldSettings(), clock.now())
         self._proc = ctx.Process(target=_child, args=args, name="sim-sensors", daemon=True)
