@@ -162,7 +162,7 @@ def emulators_commands(closer, sid: int) -> list[str]:
     (ConsoleFaults(mute=True), None, "no `csi> ` prompt within 5 s"),
     (ConsoleFaults(join_fails=True), None, "did not join 'TELLO-5A3CE1' within 5 s"),
     (None, {"password": "wrongpassword"}, "did not join 'TELLO-5A3CE1'"),
-    (ConsoleFaults(silent=True), None, "but printed no CSI in 2 s"),
+    (ConsoleFaults(silent=True), None, "but printed no CSI in 4 s"),
     (None, {"drone_mac": "60:60:1f:00:00:01"}, "prints CSI only from ['60:60:1f:5a:3c:e1'], none from the drone"),
 ])
 def test_preflight_failures_name_sensor_what_was_seen_and_what_to_check(faults, network, fragment):
@@ -187,7 +187,7 @@ def test_preflight_port_missing_and_port_silent(tmp_path):
         with ConsoleSensors(hw, GRID, WallClock()) as sensors:
             problems = sensors.check(rate_window_s=0.1)
         assert "sensor 1" in problems[1] and "cannot open the serial port" in problems[1] and "dialout" in problems[1]
-        assert problems[2].startswith("sensor 2") and "nothing received in 2 s" in problems[2]
+        assert problems[2].startswith("sensor 2") and "nothing received in 5 s" in problems[2]
     finally:
         os.close(master)
         os.close(slave)

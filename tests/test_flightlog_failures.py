@@ -119,7 +119,8 @@ def _enospc():
 
 
 def test_mission_flies_on_when_the_flight_log_disk_fills(tmp_path, monkeypatch, caplog):
-    n = _flaky_batches(monkeypatch, after=3, failure=_enospc)
+    # A quick-grid flight makes only a few batches (one per 60 s of flight or 2 s of wall time): fail the first, so the later ones are dropped.
+    n = _flaky_batches(monkeypatch, after=0, failure=_enospc)
     with caplog.at_level(logging.WARNING, logger="ciuav.flightlog"):
         result = fly(tmp_path, rerun=True)
     check_run(result.run_dir)  # every point captured and saved, the run complete
@@ -127,7 +128,7 @@ def test_mission_flies_on_when_the_flight_log_disk_fills(tmp_path, monkeypatch, 
     assert meta["status"] == "complete"
     stopped = meta["flight_log"]["1"]
     assert "ENOSPC" in stopped["stopped"] and stopped["dropped_batches"] >= 1
-    assert n["calls"] == 4  # nothing written after the first failure
+    assert n["calls"] == 1  # nothing written after the first failure
     assert any("flight log stopped" in r.getMessage() for r in caplog.records)
 
 
@@ -135,7 +136,7 @@ def test_mission_flies_on_and_ends_when_the_flight_log_sink_hangs(tmp_path, monk
     release = threading.Event()
     monkeypatch.setattr(FlightLog, "WATCHDOG_S", 0.5)
     monkeypatch.setattr(FlightLog, "CLOSE_TIMEOUT_S", 1.0)
-    _flaky_batches(monkeypatch, after=2, failure=release.wait)  # the sink blocks forever, like a lost disk
+    _flaky_batches(monkeypatch, after=0, failure=release.wait)  # the sink blocks forever, like a lost disk
     try:
         t0 = time.monotonic()
         result = fly(tmp_path, rerun=True)

@@ -160,8 +160,8 @@ def _patch_signals_and_spoofing(monkeypatch, ctx: dict) -> None:
         server._spoof = [msg.capture_id, 0]
         return real_run(server, msg, addr, *a)
 
-    def send_frame(server, addr, frame, seq):
-        real_send(server, addr, frame, seq)
+    def send_frame(server, addr, frame, seq, batch=None):
+        real_send(server, addr, frame, seq, batch)
         server._spoof[1] += 1
         if ctx.get("spoof_line") and server._spoof[1] == 7:
             bad = dataclasses.replace(frame, **dict([ctx["spoof_line"]]))
@@ -193,6 +193,8 @@ def two_point_grid(tmp_path) -> Path:
 
 def test_soak(tmp_path, two_point_grid, monkeypatch, capsys):
     import collector.recording.writer as recording
+
+    monkeypatch.setenv("CIUAV_SIM_SENSORS", "thread")  # the spoofing faults patch the servers in this process
 
     grid = load_grid(two_point_grid)
     box, targets = grid.geofence, {t.point_id for t in grid.targets()}
