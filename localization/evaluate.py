@@ -307,25 +307,21 @@ def _run_experiments(train_runs: list[Path], test_runs: list[Path] | None, s: Ev
                 f"trained for it {per[key]['mean']['mean_error_m']:.3f} m")
         results["experiments"]["sensors"] = {"one_model": one, "per_config": per}
 
-    if exp("held_out_points"):
+    def model_table(experiment: str, names, note: str) -> None:
+        """One row per model of an experiment, its error curve for the CDF, and the split's note."""
         table = {}
-        for name in (s.side_model, "knn"):
-            runs = collect(("held_out_points", name), side)
+        for name in names:
+            runs = collect((experiment, name), side)
             table[name] = summarise(runs)
-            curves.setdefault("held_out_points", {})[name] = np.concatenate([r["_errors"] for r in runs])
-            log(f"[held_out_points] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m")
-        table["note"] = held.note
-        results["experiments"]["held_out_points"] = table
+            curves.setdefault(experiment, {})[name] = np.concatenate([r["_errors"] for r in runs])
+            log(f"[{experiment}] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m")
+        table["note"] = note
+        results["experiments"][experiment] = table
 
+    if exp("held_out_points"):
+        model_table("held_out_points", (s.side_model, "knn"), held.note)
     if exp("small_data"):
-        table = {}
-        for name in s.small_models:
-            runs = collect(("small_data", name), side)
-            table[name] = summarise(runs)
-            curves.setdefault("small_data", {})[name] = np.concatenate([r["_errors"] for r in runs])
-            log(f"[small_data] {name}: mean error {table[name]['mean']['mean_error_m']:.3f} m")
-        table["note"] = small.note
-        results["experiments"]["small_data"] = table
+        model_table("small_data", s.small_models, small.note)
 
     results["wall_s"] = round(time.perf_counter() - t_start, 1)
     results["_curves"] = curves
