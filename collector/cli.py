@@ -15,7 +15,7 @@ from pathlib import Path
 from collector.collect import CollectInterrupted, CollectOptions, collect, format_summary
 from collector.grid import GridError
 from collector.hardware import HardwareError
-from collector.mission import MissionAborted
+from collector.mission.settings import MissionAborted
 from collector.recording import RecordingError
 
 

@@ -19,7 +19,9 @@ from collector.flightlog import FlightLog, replay_command
 from collector.grid import load_grid
 from collector.hardware import load_hardware
 from collector.interrupts import EmergencyStopRequested, SignalGuard
-from collector.mission import Mission, MissionSettings, MissionStats
+from collector.mission.machine import Mission
+from collector.mission.report import MissionStats
+from collector.mission.settings import MissionSettings
 from collector.progress import LOG_NAME, RunConsole
 from collector.recording import RunWriter
 from collector.rig import Rig, RigOptions

@@ -223,7 +223,7 @@ def check_capture_fits(grid: Grid, profile: Any, settings: Any) -> None:
     """Before take-off: one point (fly to the farthest target and back, settle, capture, land) must fit in a
     full battery above the reserve, or the mission would swap batteries forever capturing nothing.
 
-    The same estimate as the mission's per-point battery check (`Mission._battery_fits`), at the profile's
+    The same estimate as the mission's per-point battery check (`collector.mission.battery`), at the profile's
     drain rate; GridError naming the grid's capture settings otherwise."""
     box = grid.geofence
     span = math.dist(box.min, box.max)

@@ -12,7 +12,7 @@ import yaml
 from collector import cli
 from collector.drone.base import DroneProfile
 from collector.grid import GridError, load_grid
-from collector.mission import MissionSettings
+from collector.mission.settings import MissionSettings
 from collector.recording import RecordingError, RunWriter
 from collector.safety import check_capture_fits
 

@@ -20,7 +20,7 @@ from collector import cli
 from collector.collect import CollectInterrupted, CollectOptions, collect
 from collector.drone.base import DroneError
 from collector.grid import load_grid
-from collector.mission import Mission
+from collector.mission.machine import Mission
 from collector.sim.drone import SimTello
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -156,10 +156,10 @@ def test_geofence_holds_under_bad_estimates(tmp_path, monkeypatch):
 
 
 def test_keyboard_interrupt_lands_and_saves(tmp_path, monkeypatch):
-    import collector.mission as mission
+    import collector.mission.machine as machine
 
     calls = {"n": 0}
-    real = mission.Mission._capture
+    real = machine.Mission._capture
 
     def capture(self):
         calls["n"] += 1
@@ -167,12 +167,12 @@ def test_keyboard_interrupt_lands_and_saves(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(self)
 
-    monkeypatch.setattr(mission.Mission, "_capture", capture)
+    monkeypatch.setattr(machine.Mission, "_capture", capture)
     with pytest.raises(CollectInterrupted) as e:
         fly(tmp_path)
     run = read_run(e.value.run_dir)
     assert run.meta["status"] == "interrupted" and len(run.meta["progress"]["done"]) == 2
-    monkeypatch.setattr(mission.Mission, "_capture", real)
+    monkeypatch.setattr(machine.Mission, "_capture", real)
     result = collect(CollectOptions(resume=e.value.run_dir, progress=False, rerun=False))
     check_run(result.run_dir)
 

@@ -22,7 +22,7 @@ from _missions import QUICK, check_run, fly
 from collector.collect import CollectOptions
 from collector.grid import load_grid
 from collector.hardware import Hardware
-from collector.mission import MissionAborted
+from collector.mission.settings import MissionAborted
 from collector.preflight import camera_items, drone_item, run_check
 from collector.recording import read_run
 from collector.rig import Rig, RigOptions

@@ -27,7 +27,8 @@ import yaml
 from collector.collect import CollectInterrupted, CollectOptions, collect
 from collector.csi.write import ESP_RADAR, format_line
 from collector.grid import load_grid
-from collector.mission import Mission, MissionAborted
+from collector.mission.landing import SafeLanding
+from collector.mission.settings import MissionAborted
 from collector.recording import RecordingError, capture_path, read_run
 from collector.sensors import protocol as proto
 from collector.sensors.server import SensorServer
@@ -139,7 +140,7 @@ def _patch_signals_and_spoofing(monkeypatch, ctx: dict) -> None:
     """The mission's `ctx` drives: signals (at an rc command after `flight_signal` time, at landing polls),
     datagrams forged from each simulated sensor's own socket, and records every emergency stop's reason."""
     real_wait, real_run, real_send = SimTello._wait_for, SensorServer._run, SensorServer._send_frame
-    real_emergency = Mission._emergency
+    real_emergency = SafeLanding.emergency
 
     def wait_for(drone, done, failed, timeout_s, what):
         if what != "land" or not ctx.get("landing_signals"):
@@ -171,14 +172,14 @@ def _patch_signals_and_spoofing(monkeypatch, ctx: dict) -> None:
             server._sock.sendto(proto.encode(proto.Done(server._spoof[0], server._spoof[1])), addr)
             ctx["spoofed_dones"] += 1
 
-    def emergency(mission, why):
+    def emergency(landing, why):
         ctx["emergencies"].append(why)
-        return real_emergency(mission, why)
+        return real_emergency(landing, why)
 
     monkeypatch.setattr(SimTello, "_wait_for", wait_for)
     monkeypatch.setattr(SensorServer, "_run", run)
     monkeypatch.setattr(SensorServer, "_send_frame", send_frame)
-    monkeypatch.setattr(Mission, "_emergency", emergency)
+    monkeypatch.setattr(SafeLanding, "emergency", emergency)
 
 
 @pytest.fixture
