@@ -1,12 +1,10 @@
-"""A simulated Tello: the physics, sensors and quirks the mission has to cope with.
+"""A simulated Tello behind the `Drone` port: the SDK's quirks, its sensors and camera, on a shared clock.
 
 Model (all numbers in `SimTelloSettings` / `DroneProfile`, chosen to look like a Tello EDU):
-- Velocity tracks the rc command (percent of the profile's max speed, body frame) through a
-  first-order lag (0.4 s horizontal, 0.3 s vertical) with acceleration limits (2.0 / 1.5 m/s^2);
-  horizontal speed is capped at the profile's max (1 m/s), vertical at 0.7 m/s. Yaw rate tracks
-  the rc yaw the same way (0.2 s). The drone tilts with the acceleration it commands
-  (pitch = -atan(a_fwd / g), roll = atan(a_right / g)).
-- Wind: a slowly varying random acceleration (Ornstein-Uhlenbeck, 0.05 m/s^2, 3 s).
+- The physics is `collector.sim.airframe`: velocity tracks the rc command through a first-order lag
+  (0.4 s horizontal, 0.3 s vertical) with acceleration limits (2.0 / 1.5 m/s^2), horizontal speed capped at
+  the profile's max (1 m/s), vertical at 0.7 m/s, yaw rate the same way (0.2 s); tilt from the commanded
+  acceleration; wind a slowly varying random acceleration (Ornstein-Uhlenbeck, 0.05 m/s^2, 3 s).
 - ToF: the distance along the tilted body axis, 1 cm noise, printed as int cm, at least 10;
   6553 beyond 4 m or on a random dropout. `h`: height since take-off with a slow baro drift, in
   10 cm steps. Battery: 13 min of hover from 100 %, up to 30 % more at full speed.
@@ -15,7 +13,8 @@ Model (all numbers in `SimTelloSettings` / `DroneProfile`, chosen to look like a
 - `takeoff` spins up for 1 s and climbs to 0.8 m; `land` descends at 0.4 m/s; 15 s without a
   command lands it (as a real Tello does); below 5 % battery it lands.
 - Physics runs lazily: every call first steps the model (fixed 10 ms steps) up to `clock.now()`.
-  A pose history (`true_pose(t)`, interpolated) lets simulated sensors ask where the drone was.
+  A pose history (`true_pose(t)`, interpolated, `collector.sim.pose_history`) lets simulated sensors ask
+  where the drone was; `pose_rows_after` hands its rows to the sensors' own process.
 """
 
 from __future__ import annotations
@@ -23,28 +22,17 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from collector.clock import Clock
-from collector.drone.base import (
-    AUTO_LAND_S,
-    TELLO,
-    TOF_OUT_OF_RANGE,
-    CameraFrame,
-    DroneError,
-    DroneProfile,
-    DroneState,
-    clamp_rc,
-)
-from collector.frames import body_vector_to_room, room_vector_to_body, wrap_deg
+from collector.drone.base import TELLO, TOF_OUT_OF_RANGE, CameraFrame, DroneError, DroneProfile, DroneState, clamp_rc
+from collector.frames import room_vector_to_body, wrap_deg
 from collector.grid import Grid
-
-G = 9.81
-LANDED, SPINUP, TAKEOFF, FLYING, LANDING, FALLING = "landed", "spinup", "takeoff", "flying", "landing", "falling"
-MOTORS_ON = (SPINUP, TAKEOFF, FLYING, LANDING)
+from collector.sim.airframe import FALLING, FLYING, LANDED, MOTORS_ON, Airframe
+from collector.sim.pose_history import PoseHistory
 
 
 @dataclass
@@ -89,21 +77,6 @@ class SimFaults:
     wind_scale: float = 1.0
 
 
-@dataclass
-class _Body:
-    x: float
-    y: float
-    z: float = 0.0
-    yaw: float = 0.0  # deg, clockwise from room +x (vision's convention), unwrapped
-    vx: float = 0.0
-    vy: float = 0.0
-    vz: float = 0.0
-    yaw_rate: float = 0.0  # deg/s, clockwise
-    pitch: float = 0.0
-    roll: float = 0.0
-    wind: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-
-
 class SimTello:
     """A simulated Tello that implements the `collector.ports.Drone` port on a shared clock."""
 
@@ -114,31 +87,22 @@ class SimTello:
         self.faults = faults or SimFaults()
         self.seed = seed
         self._camera = camera  # anything with render(position, yaw_deg, pitch_deg, roll_deg); lazy default
-        seeds = np.random.SeedSequence(seed).spawn(3)
-        self._rng_wind, self._rng_sensor, self._rng_cmd = (np.random.default_rng(q) for q in seeds)
-        self._noise: list[list[float]] = []
-        self._noise_i = 0
-        pad = s.pad if s.pad is not None else grid.origin
-        self._body = _Body(float(pad[0]), float(pad[1]), yaw=float(s.pad_yaw_deg))
+        rng_wind, self._rng_sensor, self._rng_cmd = (np.random.default_rng(q)
+                                                     for q in np.random.SeedSequence(seed).spawn(3))
         self._yaw0 = float(s.pad_yaw_deg)  # the Tello's yaw is relative to its power-on heading
-        self._max_height = s.max_height if s.max_height is not None else grid.room.ceiling - 0.1
         self._lock = threading.RLock()
         self._t = clock.now()
-        self._mode = LANDED
-        self._mode_until = 0.0
-        self._rc = (0, 0, 0, 0)
+        pad = s.pad if s.pad is not None else grid.origin
+        self._air = Airframe(s, profile, self.faults, grid.room, pad, rng_wind, self._t)
+        self._body = self._air.body
         self._queue: deque[tuple[float, tuple]] = deque()
         self._last_apply = -math.inf
         self._connected = False
-        self._last_cmd_t = self._t
-        self.battery = 100.0
         self._baro_drift = 0.0
         self._state: DroneState | None = None
         self._next_state_t = self._t
         self._frame: CameraFrame | None = None
-        cap = int(s.history_s / s.physics_dt) + 2
-        self._hist = np.zeros((2 * cap, 7))  # t, x, y, z, yaw, pitch, roll
-        self._hist_cap, self._hist_n = cap, 0
+        self._history = PoseHistory(s.history_s, s.physics_dt)
         self._record()
         self._sample_state()
 
@@ -148,7 +112,7 @@ class SimTello:
         with self._lock:
             self._advance()
             self._connected = True
-            self._last_cmd_t = self._t
+            self._air.heard_from_host(self._t)
 
     def disconnect(self) -> None:
         with self._lock:
@@ -159,22 +123,22 @@ class SimTello:
         with self._lock:
             self._require_connected("takeoff")
             self._advance()
-            if self._mode != LANDED:
-                raise DroneError(f"takeoff refused: the drone is {self._mode}")
+            if self._air.mode != LANDED:
+                raise DroneError(f"takeoff refused: the drone is {self._air.mode}")
             if self.battery < self.profile.min_takeoff_battery:
                 need = self.profile.min_takeoff_battery
                 raise DroneError(f"takeoff refused: battery {self.battery:.0f} % < {need} %")
             self._enqueue(("takeoff",))
-        self._wait_for(lambda: self._mode == FLYING, {LANDED, FALLING}, 20.0, "takeoff")
+        self._wait_for(lambda: self._air.mode == FLYING, {LANDED, FALLING}, 20.0, "takeoff")
 
     def land(self) -> None:
         with self._lock:
             self._require_connected("land")
             self._advance()
-            if self._mode == LANDED:
+            if self._air.mode == LANDED:
                 return
             self._enqueue(("land",))
-        self._wait_for(lambda: self._mode == LANDED, set(), 30.0, "land")
+        self._wait_for(lambda: self._air.mode == LANDED, set(), 30.0, "land")
 
     def emergency(self) -> None:
         with self._lock:
@@ -208,7 +172,7 @@ class SimTello:
                 return None
             period = 1.0 / self.settings.camera_rate_hz
             t_cap = math.floor((self._t - self.settings.video_latency_s) / period + 1e-9) * period
-            if t_cap < self._hist[0, 0]:
+            if t_cap < self._history.first_t:
                 return None
             if self._frame is not None and abs(self._frame.time - t_cap) < 1e-9:
                 return self._frame
@@ -225,7 +189,7 @@ class SimTello:
     def is_flying(self) -> bool:
         with self._lock:
             self._advance()
-            return self._mode in MOTORS_ON
+            return self._air.mode in MOTORS_ON
 
     # -- simulator-only ------------------------------------------------------------------------
 
@@ -233,13 +197,22 @@ class SimTello:
     def mode(self) -> str:
         with self._lock:
             self._advance()
-            return self._mode
+            return self._air.mode
+
+    @property
+    def battery(self) -> float:
+        """The true charge (%), unrounded; set it to test a low battery."""
+        return self._air.battery
+
+    @battery.setter
+    def battery(self, pct: float) -> None:
+        self._air.battery = pct
 
     def swap_battery(self) -> None:
         with self._lock:
             self._advance()
-            if self._mode != LANDED:
-                raise DroneError(f"battery swap needs the drone landed; it is {self._mode}")
+            if self._air.mode != LANDED:
+                raise DroneError(f"battery swap needs the drone landed; it is {self._air.mode}")
             self.battery = 100.0
 
     def true_pose_now(self) -> tuple[float, float, float, float]:
@@ -256,11 +229,15 @@ class SimTello:
         """(x, y, z, yaw, pitch, roll) at time t; raises ValueError before the kept history."""
         with self._lock:
             self._advance()
-            h = self._hist[: self._hist_n]
-            if t < h[0, 0] - 1e-9:
-                raise ValueError(f"true_pose: t={t:.3f} is before the kept history ({h[0, 0]:.3f}..{h[-1, 0]:.3f})")
-            x, y, z, yaw, pitch, roll = (float(v) for v in pose_at(h, t))
+            x, y, z, yaw, pitch, roll = (float(v) for v in self._history.at(t))
             return x, y, z, wrap_deg(yaw), pitch, roll
+
+    def pose_rows_after(self, t: float) -> np.ndarray:
+        """The true-pose rows (t, x, y, z, yaw, pitch, roll; `collector.sim.pose_history`) newer than t, the
+        physics advanced to now: a copy, for the simulated sensors' own process."""
+        with self._lock:
+            self._advance()
+            return self._history.rows_after(t)
 
     def true_velocity_now(self) -> tuple[float, float, float]:
         with self._lock:
@@ -287,24 +264,16 @@ class SimTello:
                 self._advance()
                 if done():
                     return
-                if self._mode in failed and not self._queue:
-                    raise DroneError(f"{what} failed: the drone is {self._mode} (battery {self.battery:.0f} %)")
+                if self._air.mode in failed and not self._queue:
+                    raise DroneError(f"{what} failed: the drone is {self._air.mode} (battery {self.battery:.0f} %)")
             if self.clock.now() > t_end:
-                raise DroneError(f"{what} timed out after {timeout_s:.0f} s (drone is {self._mode})")
+                raise DroneError(f"{what} timed out after {timeout_s:.0f} s (drone is {self._air.mode})")
             self.clock.sleep(0.05)
 
     def _apply(self, cmd: tuple) -> None:
-        kind = cmd[0]
-        self._last_cmd_t = self._t
-        if kind == "rc":
-            self._rc = cmd[1]
-        elif kind == "takeoff" and self._mode == LANDED:
-            self._mode, self._mode_until, self._rc = SPINUP, self._t + self.settings.spinup_s, (0, 0, 0, 0)
-            self._baro_drift = 0.0
-        elif kind == "land" and self._mode in (SPINUP, TAKEOFF, FLYING):
-            self._mode = LANDING
-        elif kind == "emergency" and self._mode in MOTORS_ON:
-            self._mode = FALLING if self._body.z > 0 else LANDED
+        if cmd[0] == "takeoff" and self._air.mode == LANDED:
+            self._baro_drift = 0.0  # the Tello's height counts from take-off
+        self._air.apply(cmd, self._t)
 
     def _advance(self) -> None:
         dt = self.settings.physics_dt
@@ -313,119 +282,14 @@ class SimTello:
             self._t += dt
             while self._queue and self._queue[0][0] <= self._t:
                 self._apply(self._queue.popleft()[1])
-            self._step(dt)
+            self._air.step(self._t, dt)
             self._record()
             if self._t >= self._next_state_t - 1e-9:
                 self._sample_state()
 
-    def _wind(self, dt: float) -> list[float]:
-        s, w = self.settings, self._body.wind
-        if self._noise_i >= len(self._noise):
-            self._noise, self._noise_i = self._rng_wind.standard_normal((1024, 3)).tolist(), 0
-        n = self._noise[self._noise_i]
-        self._noise_i += 1
-        k = math.exp(-dt / s.wind_tau_s)
-        spread = math.sqrt(1.0 - k * k)
-        for i, std in enumerate((s.wind_accel_std, s.wind_accel_std, s.wind_accel_std / 4)):
-            w[i] = k * w[i] + spread * std * n[i]
-        f = self.faults.wind_scale
-        return [f * w[0], f * w[1], f * w[2]]
-
-    def _step(self, dt: float) -> None:
-        s, p, b = self.settings, self.profile, self._body
-        wind = self._wind(dt)  # drawn every step so the wind does not depend on the flight
-        self._drain(dt)
-        if self._mode == LANDED:
-            b.vx = b.vy = b.vz = b.yaw_rate = b.pitch = b.roll = 0.0
-            return
-        if self._mode == FALLING:
-            b.vx = b.vy = b.yaw_rate = 0.0
-            b.vz -= G * dt
-            b.z += b.vz * dt
-            if b.z <= 0.0:
-                b.z, b.vz, self._mode = 0.0, 0.0, LANDED
-            return
-        if self._t - self._last_cmd_t > AUTO_LAND_S and self._mode == FLYING:
-            self._mode = LANDING
-        if self.battery <= s.low_battery_land and self._mode in (TAKEOFF, FLYING):
-            self._mode = LANDING
-        if self._mode == SPINUP:
-            if self._t >= self._mode_until:
-                self._mode = TAKEOFF
-            return
-
-        cvx = cvy = cvz = 0.0
-        yaw_cmd = 0.0
-        if self._mode == FLYING:
-            lr, fb, ud, yaw = self._rc
-            vf, vr = fb / 100 * p.max_horizontal_speed, lr / 100 * p.max_horizontal_speed
-            cvx, cvy = body_vector_to_room(vr, vf, b.yaw)
-            cvz = ud / 100 * p.max_vertical_speed
-            yaw_cmd = yaw / 100 * p.max_yaw_rate
-        elif self._mode == TAKEOFF:
-            cvz = max(-s.takeoff_climb_speed, min(s.takeoff_climb_speed, 2.0 * (p.takeoff_height - b.z)))
-            if abs(p.takeoff_height - b.z) < 0.02 and abs(b.vz) < 0.05:
-                self._mode = FLYING
-        elif self._mode == LANDING:
-            cvz = -s.land_speed
-
-        ax, ay = (cvx - b.vx) / s.horizontal_tau_s, (cvy - b.vy) / s.horizontal_tau_s
-        an = math.hypot(ax, ay)
-        if an > s.max_horizontal_accel:
-            ax, ay = ax * s.max_horizontal_accel / an, ay * s.max_horizontal_accel / an
-        az = max(-s.max_vertical_accel, min(s.max_vertical_accel, (cvz - b.vz) / s.vertical_tau_s))
-        # The tilt shows the acceleration the drone itself produces, not the wind's.
-        a_right, a_fwd = room_vector_to_body(ax, ay, b.yaw)
-        b.pitch = -math.degrees(math.atan2(a_fwd, G))
-        b.roll = math.degrees(math.atan2(a_right, G))
-        b.vx += (ax + wind[0]) * dt
-        b.vy += (ay + wind[1]) * dt
-        b.vz += (az + wind[2]) * dt
-        vn = math.hypot(b.vx, b.vy)
-        if vn > p.max_horizontal_speed:
-            b.vx, b.vy = b.vx * p.max_horizontal_speed / vn, b.vy * p.max_horizontal_speed / vn
-        b.vz = max(-p.max_vertical_speed, min(p.max_vertical_speed, b.vz))
-        b.yaw_rate += (yaw_cmd - b.yaw_rate) / s.yaw_tau_s * dt
-        b.yaw += b.yaw_rate * dt
-        b.x += b.vx * dt
-        b.y += b.vy * dt
-        b.z += b.vz * dt
-        self._limit_position()
-
-    def _limit_position(self) -> None:
-        b, room = self._body, self.grid.room
-        if self._mode == FLYING and b.z < self.settings.min_height:
-            b.z, b.vz = self.settings.min_height, max(b.vz, 0.0)
-        if b.z > self._max_height:
-            b.z, b.vz = self._max_height, min(b.vz, 0.0)
-        if b.z <= 0.0:
-            b.z = 0.0
-            if self._mode == LANDING:
-                self._mode = LANDED
-        for axis, size in (("x", room.size[0]), ("y", room.size[1])):  # a wall stops it
-            v = getattr(b, axis)
-            if not 0.05 <= v <= size - 0.05:
-                setattr(b, axis, min(max(v, 0.05), size - 0.05))
-                setattr(b, "v" + axis, 0.0)
-
-    def _drain(self, dt: float) -> None:
-        s, p, b = self.settings, self.profile, self._body
-        if self._mode in MOTORS_ON:
-            moving = math.hypot(b.vx, b.vy) / p.max_horizontal_speed
-            climbing = max(b.vz, 0.0) / p.max_vertical_speed
-            rate = 100.0 / p.hover_endurance_s * (1.0 + s.move_drain_gain * moving + 0.2 * climbing)
-        else:
-            rate = s.standby_drain_per_s
-        self.battery = max(0.0, self.battery - rate * self.faults.battery_drain_factor * dt)
-
     def _record(self) -> None:
-        if self._hist_n == len(self._hist):  # keep the newest `history_s`, drop the rest in one copy
-            keep = self._hist_cap
-            self._hist[:keep] = self._hist[self._hist_n - keep: self._hist_n]
-            self._hist_n = keep
         b = self._body
-        self._hist[self._hist_n] = (self._t, b.x, b.y, b.z, b.yaw, b.pitch, b.roll)
-        self._hist_n += 1
+        self._history.record((self._t, b.x, b.y, b.z, b.yaw, b.pitch, b.roll))
 
     def _sample_state(self) -> None:
         s, b, rng = self.settings, self._body, self._rng_sensor
@@ -436,7 +300,7 @@ class SimTello:
         tof = max(10, int(round(distance * 100 + rng.normal(0.0, s.tof_noise_cm))))
         if dropout or distance > s.tof_max_m:
             tof = TOF_OUT_OF_RANGE
-        flying = self._mode in MOTORS_ON
+        flying = self._air.mode in MOTORS_ON
         if flying:
             self._baro_drift += rng.normal(0.0, s.baro_drift_cm_per_sqrt_s * math.sqrt(1.0 / s.state_rate_hz))
         step = s.height_step_cm
@@ -457,15 +321,3 @@ class SimTello:
             self._camera = FloorCamera(self.grid.aruco, self.profile.camera, self.seed)
         return self._camera
 
-
-def pose_at(history: np.ndarray, t: float) -> np.ndarray:
-    """The pose row (everything after the time column) of a time-sorted history at time t: linear between
-    samples, the first or newest row outside them. The simulated sensors' process interpolates with this too,
-    so both process layouts see the same bits."""
-    i = int(np.searchsorted(history[:, 0], t))
-    if i >= len(history):
-        return history[-1, 1:]
-    if i == 0:
-        return history[0, 1:]
-    w = (t - history[i - 1, 0]) / (history[i, 0] - history[i - 1, 0])
-    return history[i - 1, 1:] + w * (history[i, 1:] - history[i - 1, 1:])

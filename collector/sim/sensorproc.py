@@ -24,7 +24,7 @@ import numpy as np
 
 from collector.clock import SimClock
 from collector.grid import Grid
-from collector.sim.drone import pose_at
+from collector.sim.pose_history import pose_at
 from collector.sim.world import WorldSettings
 
 log = logging.getLogger("ciuav.sim.sensorproc")
@@ -33,19 +33,13 @@ HISTORY_S = 130.0  # poses the child keeps (the drone keeps 120 s)
 
 
 def history_of(truth: Any) -> Callable[[float], np.ndarray] | None:
-    """`rows(after_t)`: the simulated drone's true-pose rows newer than after_t, physics advanced to now;
-    None when `truth` is not a SimTello's `true_pose` (a kinematic mover, a wrapped drone)."""
+    """`rows(after_t)`: the simulated drone's true-pose rows newer than after_t, physics advanced to now
+    (`SimTello.pose_rows_after`); None when `truth` is not a SimTello's `true_pose` (a kinematic mover, a
+    wrapped drone)."""
     drone = getattr(truth, "__self__", None)
-    if drone is None or not hasattr(drone, "_hist") or getattr(truth, "__name__", "") != "true_pose":
+    if drone is None or not hasattr(drone, "pose_rows_after") or getattr(truth, "__name__", "") != "true_pose":
         return None
-
-    def rows(after_t: float) -> np.ndarray:
-        with drone._lock:  # the drone's own history buffer (collector.sim.drone): read, never written here
-            drone.true_pose(drone.clock.now())  # advances the physics to now
-            h = drone._hist[: drone._hist_n]
-            return h[int(np.searchsorted(h[:, 0], after_t, side="right")):].copy()
-
-    return rows
+    return drone.pose_rows_after
 
 
 class _Truth:
