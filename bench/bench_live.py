@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.sim.direct import world_samples
 from localization.checkpoint import save_checkpoint
 from localization.live import run_live

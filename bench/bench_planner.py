@@ -13,7 +13,8 @@ import argparse
 import dataclasses
 import time
 
-from collector.grid import Box, load_grid
+from collector.grid import Box
+from collector.grid_file import load_grid
 from collector.planner import SpeedProfile, plan_tour
 
 

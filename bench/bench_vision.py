@@ -16,7 +16,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from collector.frames import camera_position  # noqa: E402
-from collector.grid import load_grid  # noqa: E402
+from collector.grid_file import load_grid  # noqa: E402
 from collector.sim.camera import FloorCamera  # noqa: E402
 from collector.vision import EstimatorConfig, MarkerDetector, PoseEstimator  # noqa: E402
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from collector.grid import Grid, load_grid
+from collector.grid import Grid
+from collector.grid_file import load_grid
 from collector.sim.world import CsiWorld, WorldSettings
 from localization.signal import compensate
 

@@ -22,12 +22,12 @@ RULES = (  # (component, substrings of a frame's "function (file:line)")
     ("sensors: sim sensor send", ("sensors/server.py", "csi/write.py")),
     ("sensors: process peer (pose rows, pipe)", ("sim/sensorproc.py",)),
     ("sensors: host receive + parse", ("sensors/client.py", "csi/parse.py", "csi/radar_fast.py")),
-    ("drone physics", ("sim/drone.py",)),
+    ("drone physics", ("sim/drone.py", "sim/airframe.py", "sim/pose_history.py")),
     ("recording (parquet, labels)", ("collector/recording/", "collector/labels.py")),
-    ("control (mission, PID, guard, planner)", ("collector/mission.py", "collector/control.py",
+    ("control (mission, PID, guard, planner)", ("collector/mission/", "collector/control.py",
                                                 "collector/safety.py", "collector/planner/")),
     ("clock barrier", ("collector/clock.py",)),
-    ("start-up (imports, grid)", ("_find_and_load", "collector/grid.py")),
+    ("start-up (imports, grid)", ("_find_and_load", "collector/grid.py", "collector/grid_file.py")),
 )
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from collector.flightlog import FlightLog, replay_command
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.hardware import load_hardware
 from collector.interrupts import EmergencyStopRequested, SignalGuard
 from collector.mission.machine import Mission

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, TextIO
 
 from collector.clock import Clock
-from collector.grid import Grid, load_grid
+from collector.grid import Grid
+from collector.grid_file import load_grid
 from collector.hardware import Hardware, load_hardware
 from collector.ports import Drone, Sensors
 

@@ -1,6 +1,6 @@
 """YAML for input files that must not exhaust the machine: no anchors or aliases, bounded depth, no duplicate keys.
 
-Used by the grid loader (`collector.grid`); errors carry the line number.
+Used by the grid loader (`collector.grid_file`); errors carry the line number.
 """
 
 from __future__ import annotations

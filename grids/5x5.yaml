@@ -1,5 +1,5 @@
 # The paper's setup: 5 m x 5 m, 11 x 11 points 0.5 m apart, five heights, 500 frames at 50 Hz.
-# Room frame: metres, origin at a floor corner, z up. Checked by collector.grid.load_grid.
+# Room frame: metres, origin at a floor corner, z up. Checked by collector.grid_file.load_grid.
 schema: 1
 name: paper-5x5
 area:

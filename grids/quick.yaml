@@ -1,5 +1,5 @@
 # A small grid that flies in seconds: 2 x 2 points 0.5 m apart at two heights, 100 frames.
-# Room frame: metres, origin at a floor corner, z up. Checked by collector.grid.load_grid.
+# Room frame: metres, origin at a floor corner, z up. Checked by collector.grid_file.load_grid.
 schema: 1
 name: quick
 area:

@@ -250,7 +250,7 @@ def _import_summary(counts: dict[int, dict[int, int]], run: Path) -> str:
 
 
 def cmd_simulate(a: argparse.Namespace) -> int:
-    from collector.grid import load_grid
+    from collector.grid_file import load_grid
     from collector.rig import simulate_session
 
     run = simulate_session(load_grid(a.grid), a.out, session=a.session, seed=a.seed, frames=a.frames, name=a.name)

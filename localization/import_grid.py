@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from collector.grid import Grid, GridError, Target, parse_grid
+from collector.grid import Grid, GridError, Target
+from collector.grid_file import parse_grid
 
 QUANTUM = 1e-4  # metres: positions closer than this are the same point
 DECIMALS = 4  # QUANTUM in decimals

@@ -34,7 +34,8 @@ import numpy as np
 
 from collector.clock import Clock, SimClock
 from collector.csi.frame import N_LLTF, CsiFrame
-from collector.grid import Grid, load_grid
+from collector.grid import Grid
+from collector.grid_file import load_grid
 from collector.ports import Sensors
 from localization.checkpoint import load_checkpoint
 from localization.signal import CausalCleaner, Preprocess

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from collector.grid import Grid, load_grid
+from collector.grid import Grid
+from collector.grid_file import load_grid
 
 GRID = Path(__file__).resolve().parents[1] / "grids" / "5x5.yaml"  # the room (walls, sensors) only
 N_VALUES = 51  # amplitudes per frame in the authors' format (LLTF -26..-1, +1..+25)

@@ -20,7 +20,8 @@ from collector.clock import SimClock
 from collector.collect import CollectOptions, collect
 from collector.csi.frame import ESP_RADAR, CsiFrame
 from collector.csi.parse import format_line, parse_line, try_parse_line
-from collector.grid import GridError, load_grid
+from collector.grid import GridError
+from collector.grid_file import load_grid
 from collector.hardware import HardwareError, load_hardware
 from collector.recording import RecordingError, RunWriter, capture_path, read_run, safe_run_dir
 from collector.sensors import protocol as p

@@ -12,7 +12,7 @@ import pytest
 import serial
 
 from collector.clock import SimClock, WallClock
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.hardware import parse_hardware
 from collector.sensors.console_port import ConsoleSensors
 from collector.sim.console_emulator import FAIL, FOREIGN_MAC, ConsoleFaults

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from collector.clock import SimClock
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.hardware import load_hardware
 from collector.recording import RunWriter, read_run
 from collector.sensors.console_port import open_console_sensors

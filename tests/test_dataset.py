@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.recording import read_runs
 from collector.sim.direct import simulate_run
 from localization.dataset import DatasetSettings, _nearest_unique, build_dataset, load_dataset

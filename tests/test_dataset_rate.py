@@ -4,7 +4,7 @@ from pathlib import Path
 
 import yaml
 
-from collector.grid import parse_grid
+from collector.grid_file import parse_grid
 from collector.sim.direct import simulate_run
 from localization.dataset import load_dataset
 

@@ -8,7 +8,7 @@ import pytest
 
 from collector.clock import SimClock
 from collector.drone.base import AUTO_LAND_S, TOF_OUT_OF_RANGE, DroneError
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.ports import Drone
 from collector.rig import make_drone
 from collector.sim.drone import SimFaults, SimTello, SimTelloSettings

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.sim.direct import simulate_run
 from localization import cli
 from localization.evaluate import EXPERIMENTS, EvalSettings, run_experiments, write_report

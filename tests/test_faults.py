@@ -19,7 +19,7 @@ from _missions import check_run, fly, states
 
 from collector.collect import CollectOptions, collect
 from collector.csi.parse import parse_line
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.mission.settings import MissionAborted
 from collector.recording import RecordingWriteError, read_run
 from collector.sensors.client import SensorClient

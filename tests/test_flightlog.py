@@ -19,7 +19,7 @@ from rerun.chunk import RrdReader
 from collector.flightlog import TIMELINE, FlightLog, newest_run, next_rrd_path, replay_command, segments
 from collector.flightlog import replay as replay_cli
 from collector.flightlog.scene import DONE_COLOR, PLOTS, footprint
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "grids" / "quick.yaml"

@@ -8,7 +8,8 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from collector.grid import GridError, load_grid, parse_grid
+from collector.grid import GridError
+from collector.grid_file import load_grid, parse_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = yaml.safe_load((ROOT / "grids" / "quick.yaml").read_text())

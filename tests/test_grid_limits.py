@@ -11,7 +11,8 @@ import yaml
 
 from collector import cli
 from collector.drone.base import DroneProfile
-from collector.grid import GridError, load_grid
+from collector.grid import GridError
+from collector.grid_file import load_grid
 from collector.mission.settings import MissionSettings
 from collector.recording import RecordingError, RunWriter
 from collector.safety import check_capture_fits

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.hardware import CONSOLE_BAUD, HardwareError, load_hardware, parse_hardware
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -19,7 +19,7 @@ from _missions import check_run
 from collector import cli
 from collector.collect import CollectInterrupted, CollectOptions, collect
 from collector.drone.base import DroneError
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.mission.machine import Mission
 from collector.sim.drone import SimTello
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from collector.clock import SimClock
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.sim.direct import world_samples
 from collector.sim.faults import FaultPlan
 from collector.sim.world import CsiWorld, WorldSettings

@@ -15,7 +15,7 @@ import pytest
 from _missions import check_run, fly, states
 
 from collector.collect import CollectInterrupted, CollectOptions, collect
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.recording import read_run
 from collector.sim.drone import SimFaults, SimTello
 from collector.sim.faults import FaultPlan

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from collector.drone.base import TELLO
-from collector.grid import Box, Target, load_grid
+from collector.grid import Box, Target
+from collector.grid_file import load_grid
 from collector.planner import SpeedProfile, plan_tour, route_leg
 from collector.planner.search import improve
 

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 from collector import recording
 from collector.csi.frame import LLTF_SUBCARRIERS, CsiFrame
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.recording import (
     ORDER_POS_FIRST,
     RecordingError,

@@ -18,7 +18,7 @@ import yaml
 
 from collector import cli
 from collector.collect import CollectOptions, collect
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.recording import RecordingError, RunWriter, capture_path, read_run
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,7 +14,7 @@ from _sensors import capture
 from collector.clock import SimClock, WallClock
 from collector.csi.frame import CsiFrame
 from collector.drone.base import DroneError
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.hardware import SensorLink, parse_hardware
 from collector.ports import Sensors
 from collector.recording import read_run

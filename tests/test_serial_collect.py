@@ -20,7 +20,7 @@ import pytest
 from _missions import QUICK, check_run, fly
 
 from collector.collect import CollectOptions
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.hardware import Hardware
 from collector.mission.settings import MissionAborted
 from collector.preflight import camera_items, drone_item, run_check

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from collector.csi.frame import CsiFrame
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.sim.agc import AgcSettings, compensation
 from collector.sim.channel import (
     SPEED_OF_LIGHT,

@@ -26,7 +26,7 @@ import yaml
 
 from collector.collect import CollectInterrupted, CollectOptions, collect
 from collector.csi.write import ESP_RADAR, format_line
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.mission.landing import SafeLanding
 from collector.mission.settings import MissionAborted
 from collector.recording import RecordingError, capture_path, read_run

@@ -12,7 +12,7 @@ from _missions import check_run
 
 from collector.collect import CollectOptions, collect, format_summary
 from collector.csi.write import ESP_RADAR, format_line
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.sensors import protocol as p
 from collector.sensors.server import SensorServer
 

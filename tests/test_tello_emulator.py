@@ -19,7 +19,7 @@ from _tello import port_free, tello_ports  # noqa: E402
 
 from collector.clock import SimClock, WallClock  # noqa: E402
 from collector.drone.tello import TelloDrone  # noqa: E402
-from collector.grid import load_grid  # noqa: E402
+from collector.grid_file import load_grid  # noqa: E402
 from collector.sim.drone import SimFaults, SimTello, SimTelloSettings  # noqa: E402
 from collector.sim.tello_emulator import (  # noqa: E402
     H264Encoder,

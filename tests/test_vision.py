@@ -10,7 +10,8 @@ import pytest
 
 from collector.drone.base import TOF_OUT_OF_RANGE, CameraIntrinsics
 from collector.frames import camera_position
-from collector.grid import ArucoFloor, Marker, load_grid
+from collector.grid import ArucoFloor, Marker
+from collector.grid_file import load_grid
 from collector.sim.camera import FloorCamera
 from collector.vision import (
     EstimatorConfig,

@@ -15,7 +15,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from collector.grid import Grid, GridError, parse_grid
+from collector.grid import Grid, GridError
+from collector.grid_file import parse_grid
 
 RECORDING_SCHEMA = 1
 STATUSES = ("running", "interrupted", "complete", "aborted")
