@@ -3,8 +3,10 @@
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from collector.collect import CollectOptions, collect
+from collector.grid_file import load_grid
 from collector.recording import read_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,3 +35,12 @@ def check_run(run_dir: Path, frames_per_sensor: int = 100, sensors=(1, 2, 3), mi
             assert len(np.unique(f.seq[sel])) == sel.sum()  # no duplicates
     assert np.isfinite(f.agc_gain).all() and np.isfinite(f.fft_gain).all()
     return run
+
+
+def write_two_point_grid(path: Path, name: str, frames: int) -> Path:
+    """The quick grid cut to two points 0.5 m apart at 1.2 m, `frames` per capture, written to `path`."""
+    d = load_grid(QUICK).to_dict()
+    d["name"], d["area"]["points"], d["area"]["size"], d["heights"] = name, [2, 1], [0.5, 0.0], [1.2]
+    d["capture"]["frames"] = frames
+    path.write_text(yaml.safe_dump(d))
+    return path

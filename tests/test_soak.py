@@ -10,7 +10,6 @@ Hook for more faults: `EXTRA_KINDS` maps a fault name to `(inject, happened)`; `
 may set `opts` (e.g. `rerun=True` plus a full-disk patch of the flight log's sink, issue 14 item 10) and
 `happened(plan, stops, ctx)` says whether it took effect."""
 
-import dataclasses
 import errno
 import math
 import os
@@ -22,20 +21,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
+from _missions import write_two_point_grid
+from _spoofing import Sent, spoof_after_each_frame
 
 from collector.collect import CollectInterrupted, CollectOptions, collect
-from collector.csi.write import ESP_RADAR, format_line
 from collector.grid_file import load_grid
 from collector.mission.landing import SafeLanding
 from collector.mission.settings import MissionAborted
 from collector.recording import RecordingError, capture_path, read_run
-from collector.sensors import protocol as proto
-from collector.sensors.server import SensorServer
 from collector.sim.drone import SimTello
 from collector.sim.faults import FaultPlan
 
-ROOT = Path(__file__).resolve().parents[1]
 SEED, MISSIONS, WALL_BUDGET_S, MAX_SEGMENTS = 20240611, 16, 75.0, 5
 EXTRA_KINDS: dict = {}  # name -> (inject(rng, plan, opts, ctx), happened(plan, stops, ctx) -> bool)
 FRAMES = 50
@@ -139,7 +135,7 @@ def _corrupt_one(run_dir: Path, u: float) -> Path | None:
 def _patch_signals_and_spoofing(monkeypatch, ctx: dict) -> None:
     """The mission's `ctx` drives: signals (at an rc command after `flight_signal` time, at landing polls),
     datagrams forged from each simulated sensor's own socket, and records every emergency stop's reason."""
-    real_wait, real_run, real_send = SimTello._wait_for, SensorServer._run, SensorServer._send_frame
+    real_wait = SimTello._wait_for
     real_emergency = SafeLanding.emergency
 
     def wait_for(drone, done, failed, timeout_s, what):
@@ -157,19 +153,12 @@ def _patch_signals_and_spoofing(monkeypatch, ctx: dict) -> None:
 
         return real_wait(drone, polled, failed, timeout_s, what)
 
-    def run(server, msg, addr, *a):
-        server._spoof = [msg.capture_id, 0]
-        return real_run(server, msg, addr, *a)
-
-    def send_frame(server, addr, frame, seq, batch=None):
-        real_send(server, addr, frame, seq, batch)
-        server._spoof[1] += 1
-        if ctx.get("spoof_line") and server._spoof[1] == 7:
-            bad = dataclasses.replace(frame, **dict([ctx["spoof_line"]]))
-            server._sock.sendto(format_line(bad, ESP_RADAR, seq=seq + 10**6).encode("ascii"), addr)
+    def forge(f: Sent) -> None:
+        if ctx.get("spoof_line") and f.n == 7:
+            f.forge_line(**dict([ctx["spoof_line"]]))
             ctx["spoofed_lines"] += 1
-        if ctx.get("spoof_done_after") and server._spoof[1] == ctx["spoof_done_after"]:
-            server._sock.sendto(proto.encode(proto.Done(server._spoof[0], server._spoof[1])), addr)
+        if ctx.get("spoof_done_after") and f.n == ctx["spoof_done_after"]:
+            f.forge_done(f.n)
             ctx["spoofed_dones"] += 1
 
     def emergency(landing, why):
@@ -177,19 +166,13 @@ def _patch_signals_and_spoofing(monkeypatch, ctx: dict) -> None:
         return real_emergency(landing, why)
 
     monkeypatch.setattr(SimTello, "_wait_for", wait_for)
-    monkeypatch.setattr(SensorServer, "_run", run)
-    monkeypatch.setattr(SensorServer, "_send_frame", send_frame)
+    spoof_after_each_frame(monkeypatch, forge)
     monkeypatch.setattr(SafeLanding, "emergency", emergency)
 
 
 @pytest.fixture
 def two_point_grid(tmp_path) -> Path:
-    d = load_grid(ROOT / "grids" / "quick.yaml").to_dict()
-    d["name"], d["area"]["points"], d["area"]["size"], d["heights"] = "soak", [2, 1], [0.5, 0.0], [1.2]
-    d["capture"]["frames"] = FRAMES
-    path = tmp_path / "soak.yaml"
-    path.write_text(yaml.safe_dump(d))
-    return path
+    return write_two_point_grid(tmp_path / "soak.yaml", "soak", FRAMES)
 
 
 def test_soak(tmp_path, two_point_grid, monkeypatch, capsys):

@@ -2,58 +2,36 @@
 and a DONE sent long before the last frame could be due. Neither may end a flight or cut a capture short; both
 are counted in meta.json (per capture and per sensor) and in the end summary."""
 
-import dataclasses
 import json
 from pathlib import Path
 
 import pytest
-import yaml
-from _missions import check_run
+from _missions import check_run, write_two_point_grid
+from _spoofing import Sent, spoof_after_each_frame
 
 from collector.collect import CollectOptions, collect, format_summary
-from collector.csi.write import ESP_RADAR, format_line
-from collector.grid_file import load_grid
-from collector.sensors import protocol as p
-from collector.sensors.server import SensorServer
 
-ROOT = Path(__file__).resolve().parents[1]
 FRAMES = 50
 
 
 @pytest.fixture
 def small_grid(tmp_path) -> Path:
-    d = load_grid(ROOT / "grids" / "quick.yaml").to_dict()
-    d["name"], d["area"]["points"], d["area"]["size"], d["heights"] = "spoof", [2, 1], [0.5, 0.0], [1.2]
-    d["capture"]["frames"] = FRAMES
-    path = tmp_path / "spoof.yaml"
-    path.write_text(yaml.safe_dump(d))
-    return path
+    return write_two_point_grid(tmp_path / "spoof.yaml", "spoof", FRAMES)
 
 
 def spoof(monkeypatch, after: int = 10, rssi: int = 40000) -> dict:
-    """Every sensor's socket (its own address, as a spoofer on the network would forge it) also sends, once
-    `after` frames of a capture went out: one well-formed line with `rssi` out of any column's range and a
-    DONE claiming the capture is over."""
-    monkeypatch.setenv("CIUAV_SIM_SENSORS", "thread")  # the patched servers run in this process
+    """Every sensor's socket also sends, once `after` frames of a capture went out: one well-formed line with
+    `rssi` out of any column's range and a DONE claiming the capture is over."""
     sent = {"lines": 0, "dones": 0}
-    real_run, real_send = SensorServer._run, SensorServer._send_frame
 
-    def run(self, msg, addr, *a):
-        self._spoof = [msg.capture_id, 0]
-        return real_run(self, msg, addr, *a)
-
-    def send_frame(self, addr, frame, seq, batch=None):
-        real_send(self, addr, frame, seq, batch)
-        self._spoof[1] += 1
-        if self._spoof[1] == after:
-            bad = dataclasses.replace(frame, rssi=rssi)
-            self._sock.sendto(format_line(bad, ESP_RADAR, seq=seq + 10**6).encode("ascii"), addr)
-            self._sock.sendto(p.encode(p.Done(self._spoof[0], after)), addr)
+    def forge(f: Sent) -> None:
+        if f.n == after:
+            f.forge_line(rssi=rssi)
+            f.forge_done(after)
             sent["lines"] += 1
             sent["dones"] += 1
 
-    monkeypatch.setattr(SensorServer, "_run", run)
-    monkeypatch.setattr(SensorServer, "_send_frame", send_frame)
+    spoof_after_each_frame(monkeypatch, forge)
     return sent
 
 
