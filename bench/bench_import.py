@@ -20,7 +20,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from _esp_logs import write_session  # noqa: E402
 
-from localization.importers import import_session, imported_summary, read_manifest  # noqa: E402
+from localization.import_esp import import_session, read_manifest  # noqa: E402
+from localization.importers import imported_summary  # noqa: E402
 
 
 def main() -> None:

@@ -12,6 +12,9 @@
 Without --train, the runs under ./recordings/ are used.
 """
 
+# Imports are per command: `localize import` and `simulate` never load torch (0.4 GB, 2 s, and native threads
+# alive at exit) nor the model zoo; arguments are checked before the heavy libraries are loaded.
+
 from __future__ import annotations
 
 import argparse
@@ -25,12 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from collector.recording import META_NAME, RecordingError
-from localization import zoo
-from localization.checkpoint import CheckpointError
-from localization.dataset import DatasetSettings, load_dataset
-
 RECORDINGS = Path("recordings")
+META_NAME = "meta.json"  # collector.recording.META_NAME, not imported here: it loads pyarrow
 CV_BELOW = 3000  # samples: smaller training sets are validated by k-fold CV and refitted on everything
 
 
@@ -84,6 +83,7 @@ def _check_runs(runs: list[Path], what: str) -> list[Path]:
 
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
+    from localization import zoo
     from localization.evaluate import EXPERIMENTS, EvalSettings, default_jobs, run_experiments, write_report
     from localization.train import TrainConfig
 
@@ -112,7 +112,9 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def cmd_train(a: argparse.Namespace) -> int:
+    from localization import zoo
     from localization.checkpoint import save_checkpoint
+    from localization.dataset import DatasetSettings, load_dataset
     from localization.splits import cv_folds, validation_split
     from localization.train import TrainConfig
 
@@ -152,6 +154,8 @@ def cmd_train(a: argparse.Namespace) -> int:
 
 
 def _train_candidates(name: str) -> list[str]:
+    from localization import zoo
+
     if name == "auto":
         return [k for k in zoo.NEURAL if k.startswith("sis-")]
     zoo.make(name)  # an unknown name lists the known ones
@@ -172,6 +176,7 @@ def _validation_score(trained) -> float:
 
 def cmd_predict(a: argparse.Namespace) -> int:
     from localization.checkpoint import load_checkpoint
+    from localization.dataset import DatasetSettings, load_dataset
     from localization.metrics import localization_metrics
     from localization.signal import Preprocess
 
@@ -207,23 +212,27 @@ def cmd_live(a: argparse.Namespace) -> int:
 
 
 def cmd_import(a: argparse.Namespace) -> int:
-    from localization import importers
-
     if a.source == "npy":
-        run = importers.import_npy(a.data, a.labels, a.out, session=a.session)
-        print(_import_summary(importers.imported_summary(run), run))
+        from localization.importers import import_npy, imported_summary
+
+        run = import_npy(a.data, a.labels, a.out, session=a.session)
+        print(_import_summary(imported_summary(run), run))
         return 0
-    return _import_esp_csi(a, importers)
+    return _import_esp_csi(a)
 
 
-def _import_esp_csi(a: argparse.Namespace, importers) -> int:
+def _import_esp_csi(a: argparse.Namespace) -> int:
+    from localization.import_grid import check_position, check_sensor
+
     usage = "localize import esp-csi: give FILE... with --position, or --manifest FILE.csv"
     if a.manifest is not None:
         if a.files or a.position is not None or a.sensor is not None:
             raise SystemExit(f"{usage} (not both: the manifest names each file's sensor and position)")
-        run = importers.import_session(importers.read_manifest(a.manifest), a.out, rate_hz=a.rate,
-                                       progress=sys.stderr.isatty())
-        summary = importers.imported_summary(run)
+        from localization.import_esp import import_session, read_manifest
+        from localization.importers import imported_summary
+
+        run = import_session(read_manifest(a.manifest), a.out, rate_hz=a.rate, progress=sys.stderr.isatty())
+        summary = imported_summary(run)
         frames = sum(sum(c.values()) for c in summary.values())
         print(f"{len(summary)} positions, {frames} frames imported into {run}")
         return 0
@@ -236,8 +245,14 @@ def _import_esp_csi(a: argparse.Namespace, importers) -> int:
     except ValueError:
         raise SystemExit(f"localize import esp-csi: --position must be X,Y,Z in metres, "
                          f"got {a.position!r}") from None
-    run = importers.import_esp_csi(a.files, pos, a.out, sensor=a.sensor, session=a.session, rate_hz=a.rate)
-    print(_import_summary(importers.imported_summary(run), run))
+    pos = check_position(pos, "--position")  # bad arguments fail before the parser and pyarrow are loaded
+    if a.sensor is not None:
+        check_sensor(a.sensor, "--sensor")
+    from localization.import_esp import import_esp_csi
+    from localization.importers import imported_summary
+
+    run = import_esp_csi(a.files, pos, a.out, sensor=a.sensor, session=a.session, rate_hz=a.rate)
+    print(_import_summary(imported_summary(run), run))
     return 0
 
 
@@ -258,7 +273,8 @@ def cmd_simulate(a: argparse.Namespace) -> int:
     return 0
 
 
-def parser() -> argparse.ArgumentParser:
+def parser(models_help: bool = True) -> argparse.ArgumentParser:
+    """The command line; `models_help=False` leaves the model list out of evaluate's help (it needs torch)."""
     first, _, rest = __doc__.partition("\n")
     p = argparse.ArgumentParser(prog="localize", description=first.replace("`", ""),
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=rest.strip("\n"))
@@ -267,7 +283,7 @@ def parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evaluate", help="run the paper's experiments and write a report folder")
     e.add_argument("--train", type=Path, nargs="+", help="training runs (default: every run under recordings/)")
     e.add_argument("--test", type=Path, nargs="+", help="test runs (default: session split of the training runs)")
-    e.add_argument("--models", help=f"comma-separated (default: {','.join(zoo.ALL_MODELS)})")
+    e.add_argument("--models", help=f"comma-separated (default: {_all_models() if models_help else 'all'})")
     e.add_argument("--experiments",
                    help="comma-separated subset of: models,ablation,train_share,sensors,held_out_points,small_data")
     e.add_argument("--seeds", type=int, default=3, help="seeds for the headline experiment (default 3)")
@@ -337,15 +353,28 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _all_models() -> str:
+    from localization import zoo
+
+    return ",".join(zoo.ALL_MODELS)
+
+
+def _errors() -> tuple[type[BaseException], ...]:
+    """The errors reported in one line; a recording's or a checkpoint's only if its module was loaded (none of
+    its errors can have been raised otherwise)."""
+    loaded = [(sys.modules.get("collector.recording.meta"), "RecordingError"),
+              (sys.modules.get("localization.checkpoint"), "CheckpointError")]
+    return tuple(getattr(m, name) for m, name in loaded if m is not None) + (ValueError, OSError)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    # Only evaluate's help lists the models; the other commands do not load the zoo to build the parser.
+    args = parser(models_help=argv[:1] not in (["import"], ["simulate"])).parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         return args.func(args)
-    except (RecordingError, CheckpointError) as e:
-        print(f"localize: error: {e}", file=sys.stderr)
-        return 2
-    except (ValueError, OSError) as e:  # OSError: a file or folder that cannot be read or written
+    except _errors() as e:  # OSError: a file or folder that cannot be read or written
         print(f"localize: error: {e}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `localize live ... | head`: the reader left, nothing to report

@@ -10,12 +10,13 @@ positions came in.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from collector.grid import Grid, GridError, Target, parse_grid
+from collector.grid import MAX_CAPTURE_S, Grid, GridError, Target, parse_grid
 
 QUANTUM = 1e-4  # metres: positions closer than this are the same point
 DECIMALS = 4  # QUANTUM in decimals
@@ -25,6 +26,22 @@ FENCE_SLACK = 1e-6  # metres: lattice points computed as origin + i * step may l
 
 class ImporterError(ValueError):
     """Input that cannot be imported: the message names the file, what is wrong and the value."""
+
+
+def check_sensor(sensor: object, source: str) -> int:
+    if isinstance(sensor, bool) or not isinstance(sensor, int) or not 1 <= sensor <= 255:
+        raise ImporterError(f"{source}: sensor id must be an integer 1..255 (got {sensor!r})")
+    return sensor
+
+
+def check_position(position: Sequence[float], source: str) -> tuple[float, float, float]:
+    p = tuple(float(v) for v in position)
+    if len(p) != 3 or not all(math.isfinite(v) for v in p):
+        raise ImporterError(f"{source}: position must be 3 finite numbers X,Y,Z in metres (got {position!r})")
+    if p[0] < 0 or p[1] < 0 or p[2] <= 0 or max(map(abs, p)) > 1000:
+        raise ImporterError(f"{source}: position {list(p)} outside the room frame (origin at a floor corner: "
+                            "0 <= x, y and 0 < z, metres, within 1 km)")
+    return p
 
 
 def _axis(q: np.ndarray, axis: str, source: str) -> tuple[float, float, int]:
@@ -69,7 +86,8 @@ def synthesize_grid(positions: np.ndarray, name: str, sensor_ids: Sequence[int],
     data = {
         "schema": 1, "name": name,
         "area": {"origin": [x0, y0], "size": [sx, sy], "points": [nx, ny]}, "heights": heights,
-        "capture": {"frames": max(1, int(frames)), "rate_hz": float(rate_hz)},
+        # frames: what a flight would capture per point; a log longer than a grid allows is still imported whole
+        "capture": {"frames": max(1, min(int(frames), int(MAX_CAPTURE_S * rate_hz))), "rate_hz": float(rate_hz)},
         "aruco": {"dictionary": "DICT_4X4_50", "marker_size": 0.2, "markers": [{"id": 0, "x": x0, "y": y0}]},
         "geofence": {"min": lo.tolist(), "max": hi.tolist(), "margin": margin},
         "room": {"size": list(room), "ceiling": ceiling, "sensors": sensors},

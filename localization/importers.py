@@ -9,10 +9,10 @@
   subcarriers -26..-1, +1..+25 (the authors drop one edge subcarrier; which one is not documented, we
   assume +26); +26 is stored as 0 and meta says `valid_subcarriers: 51`. No gains (agc/fft null): DAC is
   off for such runs.
-- `import_esp_csi` / `import_session` (`import_esp.py`): raw esp-csi / esp-radar / ESP32-CSI-Tool logs, one
-  file per sensor and position, one position or a whole session from a manifest.
+- `imported_summary`: frames per point and sensor of any run (the CLI's summary line).
 
-Both synthesize the run's Grid from the positions (`import_grid.py`).
+Raw esp-csi / esp-radar / ESP32-CSI-Tool logs are imported by `import_esp.py` (`import_esp_csi`,
+`import_session`). Both synthesize the run's Grid from the positions (`import_grid.py`).
 """
 
 from __future__ import annotations
@@ -26,13 +26,6 @@ import pyarrow.parquet as pq
 
 from collector.csi.frame import N_LLTF, CsiFrame
 from collector.recording import META_NAME, RecordingError, RunWriter, capture_path
-from localization.import_esp import (
-    Entry,
-    import_esp_csi,
-    import_session,
-    rate_from_timestamps,
-    read_manifest,
-)
 from localization.import_grid import (
     QUANTUM,
     ImporterError,
@@ -175,5 +168,3 @@ def imported_summary(run_dir: Path) -> dict[int, dict[int, int]]:
     return out
 
 
-__all__ = ["Entry", "ImporterError", "RecordingError", "import_esp_csi", "import_npy", "import_session",
-           "imported_summary", "iq_from_amplitude", "rate_from_timestamps", "read_manifest", "synthesize_grid"]

@@ -16,7 +16,8 @@ from collector.csi.columns import HEADERS
 from collector.csi.frame import ESP_RADAR
 from collector.recording import read_run
 from localization.cli import main
-from localization.importers import ImporterError, import_esp_csi, import_session, read_manifest
+from localization.import_esp import import_esp_csi, import_session, read_manifest
+from localization.import_grid import ImporterError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -125,7 +126,8 @@ def test_import_error_exit_leaves_no_native_thread_behind(tmp_path: Path) -> Non
     log.write_text("\n".join(bad) + "\n")
     code = ("import atexit, os, sys\n"
             "import pyarrow, numpy\n"
-            "from localization.importers import ImporterError, import_esp_csi, read_manifest\n"
+            "from localization.import_esp import import_esp_csi\n"
+            "from localization.import_grid import ImporterError\n"
             "base = len(os.listdir('/proc/self/task'))\n"
             "atexit.register(lambda: print('THREADS', base, len(os.listdir('/proc/self/task')), file=sys.stderr))\n"
             "try:\n"

@@ -11,14 +11,10 @@ from _paths import CSI_FIXTURES
 from collector.csi.frame import ESP_CSI_C6
 from collector.csi.parse import format_line, parse_lines
 from collector.recording import read_run
-from localization.importers import (
-    ImporterError,
-    import_esp_csi,
-    import_npy,
-    iq_from_amplitude,
-    rate_from_timestamps,
-    synthesize_grid,
-)
+from localization.import_esp import import_esp_csi
+from localization.import_grid import ImporterError, synthesize_grid
+from localization.import_log import rate_from_timestamps
+from localization.importers import import_npy, iq_from_amplitude
 
 FIXTURES = CSI_FIXTURES
 HT40, TOOL = FIXTURES / "esp-csi_classic_ht40.csv", FIXTURES / "esp32-csi-tool_example.csv"

@@ -26,7 +26,7 @@ from collector.atomic import atomic_write, leftover_temp_files
 from collector.csi.frame import CsiFrame
 from collector.grid import Grid, Target
 from collector.recording import lock
-from collector.recording.capture import capture_table, file_sha256, verify_capture
+from collector.recording.capture import CAPTURE_SCHEMA, capture_table, file_sha256, verify_capture
 from collector.recording.meta import (
     CAPTURES,
     CORRUPT_SUFFIX,
@@ -204,10 +204,19 @@ class RunWriter:
                       missing_sensors: Iterable[int] = (), attempt: int = 1, info: dict | None = None) -> Path:
         """Write (or atomically replace) the capture of one point-height, then mark it done in meta.json with
         its sha256, frame count and `info` (the mission's per-sensor counts: frames, short, client counters)."""
+        return self.write_capture_chunks(target, [(frames, labels or {})], missing_sensors, attempt, info)
+
+    def write_capture_chunks(self, target: Target, chunks: Iterable[tuple[list[CsiFrame], dict[str, Any]]],
+                             missing_sensors: Iterable[int] = (), attempt: int = 1, info: dict | None = None) -> Path:
+        """`write_capture` of frames that come in (frames, labels) chunks, each written as row groups and then
+        dropped, so memory holds one chunk however long the capture (an import of a big log)."""
         path = capture_path(self.run_dir, target.point_id)
         if self._targets.get(target.point_id) != target:
             raise RecordingError(path, "target", "is not a target of this run's grid", target)
-        table = capture_table(path, target, frames, labels or {}, self._meta, attempt)
+        chunks = iter(chunks)
+        first = next(chunks, ([], {}))
+        # A bad value in the first chunk (the only one, for a mission's capture) fails before anything is written.
+        table = capture_table(path, target, first[0], first[1] or {}, self._meta, attempt)
         old = self._meta["progress"].get("captures", {}).get(str(target.point_id))
         if old is not None and target.point_id in self.done_points():
             # Replacing a done capture: a crash between the file's rename and meta.json's update leaves a new,
@@ -215,24 +224,40 @@ class RunWriter:
             meta = self.meta
             meta["progress"]["captures"][str(target.point_id)]["replacing"] = True
             self._save(meta)
-        _write(path, lambda f: pq.write_table(table, f, compression="zstd"))
+        rows, compensated, fmts = 0, set(), set()
+
+        def write(f: Any) -> None:
+            nonlocal rows, table
+            with pq.ParquetWriter(f, CAPTURE_SCHEMA, compression="zstd") as out:
+                frames = first[0]
+                while True:
+                    out.write_table(table)
+                    rows += table.num_rows
+                    compensated.update(bool(fr.compensated) for fr in frames)
+                    fmts.update(fr.fmt for fr in frames)
+                    frames, labels = next(chunks, (None, None))
+                    if frames is None:
+                        break
+                    table = capture_table(path, target, frames, labels or {}, self._meta, attempt)
+
+        _write(path, write)
         try:
             digest = file_sha256(path)
         except OSError as e:
             raise RecordingWriteError(path, e) from e
         meta = self.meta
         prog, pid = meta["progress"], target.point_id
-        prog.setdefault("captures", {})[str(pid)] = {"sha256": digest, "rows": table.num_rows, "attempt": attempt,
+        prog.setdefault("captures", {})[str(pid)] = {"sha256": digest, "rows": rows, "attempt": attempt,
                                                      "time": now(), **(info or {})}
         if pid in prog["done"] or attempt > 1:
             prog["recaptures"].append({"point_id": pid, "attempt": attempt, "time": now()})
         prog["done"] = sorted(set(prog["done"]) | {pid})
         prog["missing_sensors"][str(pid)] = sorted(int(s) for s in missing_sensors)
         csi = meta["csi"]
-        seen = sorted(set(csi.get("compensated_seen", [])) | {bool(f.compensated) for f in frames})
+        seen = sorted(set(csi.get("compensated_seen", [])) | compensated)
         csi["compensated_seen"] = seen
         csi["compensated_on_sensor"] = seen[0] if len(seen) == 1 else None  # None: mixed, or nothing yet
-        fmts = sorted({f.fmt for f in frames} | set(filter(None, (csi["source_format"] or "").split(","))))
+        fmts = sorted(fmts | set(filter(None, (csi["source_format"] or "").split(","))))
         csi["source_format"] = ",".join(fmts) or None
         self._save(meta)
         return path
