@@ -130,9 +130,10 @@ def _open_or_create(out: Path, keys: list[tuple[int, int, int]], sensors: set[in
 
 
 def import_session(entries: Iterable[Entry], out: Path, rate_hz: float | None = None, progress: bool = False,
-                   block_bytes: int = BLOCK_BYTES) -> Path:
+                   block_bytes: int | None = None) -> Path:
     """Every entry's log into run `out` (created or extended): one capture per position, written once.
-    `block_bytes`: text parsed at a time; with CHUNK_ROWS it bounds the memory, whatever the files' sizes."""
+    `block_bytes` (default BLOCK_BYTES): text parsed at a time; with CHUNK_ROWS it bounds the memory, whatever
+    the files' sizes."""
     entries, out = list(entries), Path(out)
     if not entries:
         raise ImporterError("import: no files given")
@@ -150,7 +151,7 @@ def import_session(entries: Iterable[Entry], out: Path, rate_hz: float | None = 
     # Staged rows go beside the run (same disk as the capture they become), never into a RAM-backed /tmp.
     with tempfile.TemporaryDirectory(prefix=f".{out.name}.import-", dir=out.parent) as scratch:
         def stage(point: list[Entry]) -> list[StagedLog]:
-            return [stage_log(e.file, e.sensor, Path(scratch), block_bytes) for e in point]
+            return [stage_log(e.file, e.sensor, Path(scratch), block_bytes or BLOCK_BYTES) for e in point]
 
         first = stage(by_point[keys[0]])  # also fixes the grid's rate and channel
         first_rate = rate_hz or first[0].file_rate_hz or DEFAULT_RATE_HZ
@@ -210,7 +211,7 @@ def _write_point(writer: RunWriter, target, key: tuple[int, int, int], logs: lis
 
 
 def import_esp_csi(files: list[Path], position: tuple[float, float, float], out: Path, sensor: int | None = None,
-                   session: int = 0, rate_hz: float | None = None, block_bytes: int = BLOCK_BYTES) -> Path:
+                   session: int = 0, rate_hz: float | None = None, block_bytes: int | None = None) -> Path:
     """Raw CSI logs (one sensor each, at `position`) -> frames of that point in run `out` (created or extended).
 
     Sensor id per file: `sensor`, else 1, 2, 3... in file order. Per-file ParseStats are kept in meta

@@ -118,6 +118,8 @@ def test_synthesized_grid_holds_every_position_and_refuses_what_it_cannot():
     xyz = {tuple(np.round(t.xyz, 6)) for t in grid.targets()}
     assert {tuple(p) for p in POINTS} <= xyz
     assert grid.geofence.contains(POINTS.min(0)) and grid.room.ceiling >= 2.5
+    # an hour of frames at one position (a 90 MB log): imported whole, the grid asks what a flight may capture
+    assert synthesize_grid(POINTS, "g", [1], 50.0, 180_000, "test").capture.frames == 300 * 50
     with pytest.raises(ImporterError, match="outside the room frame"):
         synthesize_grid(np.array([[-1.0, 0.0, 1.0]]), "g", [1], 50.0, 1, "labels.npy")
     with pytest.raises(ImporterError, match="x positions need a lattice of 10002 points"):

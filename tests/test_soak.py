@@ -85,6 +85,8 @@ def _inject(kind: str, rng: random.Random, plan: FaultPlan, opts: dict, disk: di
         plan.clock_jumps.append((rng.uniform(4.5, 11.0), rng.uniform(0.5, 2.0)))
     elif kind == "disk full":
         disk["fail_on"] = rng.choice([1, 2])
+    elif kind == "disk full with Rerun on":
+        opts["rerun"] = True  # flight.rrd is /dev/full in test_soak: the log's writer gets ENOSPC
     else:
         raise ValueError(kind)
 
@@ -113,13 +115,15 @@ def _happened(kind: str, plan: FaultPlan, stops: list[str], ctx: dict) -> bool:
         return True
     if kind == "disk full":
         return "RecordingWriteError" in stops
+    if kind == "disk full with Rerun on":
+        return any("No space left" in str(s.get("stopped")) for s in ctx["flight_log"].values())
     return any(k.startswith(EVIDENCE[kind]) and v for k, v in plan.injected.items())
 
 
 KINDS = ["latency", "stale state", "frozen video", "markers hidden", "tof spikes and dropouts", "battery falls fast",
          "sensor silent", "30 % packet loss", "bad datagrams", "clock jump", "disk full", "double Ctrl-C in landing",
          "triple Ctrl-C in landing", "overflowing header values", "forged DONE", "corrupted capture before resume",
-         *EXTRA_KINDS]
+         "disk full with Rerun on", *EXTRA_KINDS]
 
 
 def _corrupt_one(run_dir: Path, u: float) -> Path | None:
@@ -192,6 +196,7 @@ def two_point_grid(tmp_path) -> Path:
 
 
 def test_soak(tmp_path, two_point_grid, monkeypatch, capsys):
+    import collector.flightlog.log as fl_log
     import collector.recording.writer as recording
 
     monkeypatch.setenv("CIUAV_SIM_SENSORS", "thread")  # the spoofing faults patch the servers in this process
@@ -228,6 +233,7 @@ def test_soak(tmp_path, two_point_grid, monkeypatch, capsys):
         return real_write(table, where, **kw)
 
     monkeypatch.setattr(recording.pq, "write_table", write_table)
+    monkeypatch.setattr(fl_log, "next_rrd_path", lambda run_dir: Path("/dev/full"))  # when a fault turns Rerun on
 
     rng = random.Random(SEED)
     t_start = time.perf_counter()
@@ -249,10 +255,11 @@ def test_soak(tmp_path, two_point_grid, monkeypatch, capsys):
         for _segment in range(MAX_SEGMENTS):
             try:
                 if run_dir is None:
-                    result = collect(CollectOptions(grid=two_point_grid, out=out, progress=False, rerun=False,
-                                                    seed=m, faults=plan, **opts))
+                    result = collect(CollectOptions(grid=two_point_grid, out=out, progress=False, seed=m, faults=plan,
+                                                    **({"rerun": False} | opts)))
                 else:
-                    result = collect(CollectOptions(resume=run_dir, progress=False, rerun=False, faults=plan, **opts))
+                    result = collect(CollectOptions(resume=run_dir, progress=False, faults=plan,
+                                                    **({"rerun": False} | opts)))
                 run_dir = result.run_dir
                 if "corrupt" in ctx and corrupted is None:  # damage a kept capture, then resume as a user would
                     corrupted = _corrupt_one(run_dir, ctx["corrupt"]) or False
@@ -270,6 +277,7 @@ def test_soak(tmp_path, two_point_grid, monkeypatch, capsys):
         emergencies_total += len(ctx["emergencies"])
         emergencies_not_landing += sum(not why.startswith("landing failed") for why in ctx["emergencies"])
         run = read_run(run_dir, strict=True)
+        ctx["flight_log"] = run.meta.get("flight_log", {})
         lost = len(targets - set(run.meta["progress"]["done"]))
         points_lost += lost
         f = run.frames

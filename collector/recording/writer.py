@@ -11,6 +11,7 @@ folder at a time (`collector.recording.lock`), and the grid may not change under
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import logging
 import os
@@ -224,23 +225,28 @@ class RunWriter:
             meta = self.meta
             meta["progress"]["captures"][str(target.point_id)]["replacing"] = True
             self._save(meta)
-        rows, compensated, fmts = 0, set(), set()
+        compensated, fmts = set(), set()
+        rows, second = table.num_rows, next(chunks, None)
 
-        def write(f: Any) -> None:
-            nonlocal rows, table
+        def seen(frames: list[CsiFrame]) -> None:
+            compensated.update(bool(fr.compensated) for fr in frames)
+            fmts.update(fr.fmt for fr in frames)
+
+        def write(f: Any) -> None:  # more than one chunk: row groups appended, one chunk in memory at a time
+            nonlocal rows
             with pq.ParquetWriter(f, CAPTURE_SCHEMA, compression="zstd") as out:
-                frames = first[0]
-                while True:
-                    out.write_table(table)
-                    rows += table.num_rows
-                    compensated.update(bool(fr.compensated) for fr in frames)
-                    fmts.update(fr.fmt for fr in frames)
-                    frames, labels = next(chunks, (None, None))
-                    if frames is None:
-                        break
-                    table = capture_table(path, target, frames, labels or {}, self._meta, attempt)
+                out.write_table(table)
+                for frames, labels in itertools.chain([second], chunks):
+                    part = capture_table(path, target, frames, labels or {}, self._meta, attempt)
+                    out.write_table(part)
+                    rows += part.num_rows
+                    seen(frames)
 
-        _write(path, write)
+        seen(first[0])
+        if second is None:  # one chunk (a mission's capture): one table, one write
+            _write(path, lambda f: pq.write_table(table, f, compression="zstd"))
+        else:
+            _write(path, write)
         try:
             digest = file_sha256(path)
         except OSError as e:
