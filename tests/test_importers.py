@@ -11,14 +11,10 @@ from _paths import CSI_FIXTURES
 from collector.csi.frame import ESP_CSI_C6
 from collector.csi.parse import format_line, parse_lines
 from collector.recording import read_run
-from localization.importers import (
-    ImporterError,
-    import_esp_csi,
-    import_npy,
-    iq_from_amplitude,
-    rate_from_timestamps,
-    synthesize_grid,
-)
+from localization.import_esp import import_esp_csi
+from localization.import_grid import ImporterError, synthesize_grid
+from localization.import_log import rate_from_timestamps
+from localization.importers import import_npy, iq_from_amplitude
 
 FIXTURES = CSI_FIXTURES
 HT40, TOOL = FIXTURES / "esp-csi_classic_ht40.csv", FIXTURES / "esp32-csi-tool_example.csv"
@@ -122,6 +118,8 @@ def test_synthesized_grid_holds_every_position_and_refuses_what_it_cannot():
     xyz = {tuple(np.round(t.xyz, 6)) for t in grid.targets()}
     assert {tuple(p) for p in POINTS} <= xyz
     assert grid.geofence.contains(POINTS.min(0)) and grid.room.ceiling >= 2.5
+    # an hour of frames at one position (a 90 MB log): imported whole, the grid asks what a flight may capture
+    assert synthesize_grid(POINTS, "g", [1], 50.0, 180_000, "test").capture.frames == 300 * 50
     with pytest.raises(ImporterError, match="outside the room frame"):
         synthesize_grid(np.array([[-1.0, 0.0, 1.0]]), "g", [1], 50.0, 1, "labels.npy")
     with pytest.raises(ImporterError, match="x positions need a lattice of 10002 points"):
