@@ -119,7 +119,8 @@ def _enospc():
 
 
 def test_mission_flies_on_when_the_flight_log_disk_fills(tmp_path, monkeypatch, caplog):
-    # A quick-grid flight makes only a few batches (one per 60 s of flight or 2 s of wall time): fail the first, so the later ones are dropped.
+    # A quick-grid flight makes only a few batches (one per 60 s of flight or 2 s of wall time): fail the first,
+    # so the later ones are dropped.
     n = _flaky_batches(monkeypatch, after=0, failure=_enospc)
     with caplog.at_level(logging.WARNING, logger="ciuav.flightlog"):
         result = fly(tmp_path, rerun=True)
