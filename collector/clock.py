@@ -32,7 +32,11 @@ class Clock(Protocol):
 
 class Peer(Protocol):
     """A process that simulates part of the world on its own copy of the clock (collector.sim.sensorproc):
-    `start(t)` asks it to catch up with t (without waiting), `catch_up(t)` waits until it has."""
+    `start(t)` asks it to catch up with t (without waiting), `catch_up(t)` waits until it has.
+
+    A `relaxed` peer (a true attribute) is waited for only by `sync` (and `advance_to`), not by every `sleep`:
+    it may run behind the host's clock, in parallel with it, because nothing it does is seen by the host
+    before the host syncs (the simulated sensors' frames carry their own simulated time)."""
 
     def start(self, t: float) -> None: ...
 
@@ -98,7 +102,7 @@ class SimClock:
         if self.speed is not None:
             time.sleep(dt / self.speed)
             return
-        self._barrier()
+        self._barrier(all_peers=False)
         with self._cond:
             self._t += dt
             self._cond.notify_all()
@@ -127,10 +131,12 @@ class SimClock:
         if peer in self._peers:
             self._peers.remove(peer)
 
-    def _barrier(self) -> None:
+    def _barrier(self, all_peers: bool = True) -> None:
+        """`all_peers=False` (a `sleep`): relaxed peers are not waited for."""
         self._wait_local()
-        if self._peers:
-            for peer in self._peers:
+        peers = [p for p in self._peers if all_peers or not getattr(p, "relaxed", False)]
+        if peers:
+            for peer in peers:
                 peer.catch_up(self._t)
             self._wait_local()
 
@@ -187,9 +193,12 @@ class SimClock:
                 if stop is not None and stop.is_set():
                     self._waiting.pop(token, None)
                     return False
-                if token is not None:
+                # Notify only when this worker's state changes (it starts waiting for t): the barrier re-checks
+                # then. Notifying on every wake-up made two waiting workers wake each other without end, a
+                # spin that took a core from the rest of the simulation between steps.
+                if token is not None and self._waiting.get(token) != t:
                     self._waiting[token] = t
-                self._cond.notify_all()
+                    self._cond.notify_all()
                 self._cond.wait(0.05)
             self._waiting.pop(token, None)
             return True

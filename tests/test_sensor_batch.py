@@ -21,6 +21,11 @@ def test_batch_messages_round_trip_and_refuse_bad_counts() -> None:
     for bad in (b"CSIB 3\nCSI_DATA,1", b"CSIB x\nCSI_DATA,1", b"CSIB\nCSI_DATA,1"):
         with pytest.raises(p.ProtocolError):
             p.decode_batch(bad)
+    assert p.decode_stamped_batch(p.encode_batch(lines, sent_at=0.1 + 0.2)) == (lines, 0.1 + 0.2)  # to the bit
+    assert p.decode_stamped_batch(p.encode_batch(lines)) == (lines, None)
+    for bad in (b"CSIB 1 nan\nCSI_DATA,1", b"CSIB 1 soon\nCSI_DATA,1", b"CSIB 1 2.0 3\nCSI_DATA,1"):
+        with pytest.raises(p.ProtocolError):
+            p.decode_stamped_batch(bad)
     with pytest.raises(p.ProtocolError):
         p.decode(b"START c1 5 50 fast")
     with pytest.raises(p.ProtocolError):

@@ -124,12 +124,14 @@ class SensorClient:
             return
         if self._batch and p.is_batch(data):
             try:
-                lines = p.decode_batch(data)
+                lines, sent_at = p.decode_stamped_batch(data)
             except p.ProtocolError as exc:
                 with self._lock:
                     self.errors.append((sid, str(exc)))
                 return
-            host_time = self.clock.now()
+            # A simulated sensor on the lockstep clock stamps the batch with the simulated time it sent it at,
+            # which is when it reaches us in lockstep: the stamp holds even when the batch is read later.
+            host_time = sent_at if sent_at is not None and self._lockstep else self.clock.now()
             for line in lines:
                 self._on_frame(sid, line, host_time)
             return

@@ -4,13 +4,14 @@ host -> sensor:  START <capture_id> <n_frames> <rate_hz> [batch] | STOP <capture
 sensor -> host:  ACK START <capture_id> | ACK STOP <capture_id> | DONE <capture_id> <sent>
                  | STATUS <sensor_id> <state> <capture_id or -> <sent> | ERR <reason>
                  | one esp-radar CSI line (30 columns, with gains) per frame
-                 | CSIB <k> and k CSI lines, newline separated (only after START ... batch: the extension
+                 | CSIB <k> [<sent_at>] and k CSI lines, newline separated (only after START ... batch: the extension
                    for simulated sensors, which produce many frames at one simulated moment)
 Pure functions, no I/O.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 
@@ -83,20 +84,36 @@ def is_batch(datagram: bytes) -> bool:
     return datagram.startswith(b"CSIB ")
 
 
-def encode_batch(lines: list[bytes]) -> bytes:
-    """One CSIB datagram: a header with the line count, then the CSI lines, newline separated."""
+def encode_batch(lines: list[bytes], sent_at: float | None = None) -> bytes:
+    """One CSIB datagram: a header with the line count (and, from a simulated sensor on the lockstep clock,
+    the simulated time it was sent at), then the CSI lines, newline separated."""
     if not 0 < len(lines) <= MAX_BATCH:
         raise ProtocolError(f"CSIB carries 1-{MAX_BATCH} lines, got {len(lines)}")
-    return b"\n".join([b"CSIB %d" % len(lines), *lines])
+    head = b"CSIB %d" % len(lines) if sent_at is None else b"CSIB %d %s" % (len(lines), repr(float(sent_at)).encode())
+    return b"\n".join([head, *lines])
 
 
 def decode_batch(datagram: bytes) -> list[bytes]:
     """The CSI lines of a CSIB datagram; raises ProtocolError if the header or the count is wrong."""
+    return decode_stamped_batch(datagram)[0]
+
+
+def decode_stamped_batch(datagram: bytes) -> tuple[list[bytes], float | None]:
+    """(CSI lines, the send time of the header or None) of a CSIB datagram; ProtocolError if the header, the
+    count or the time is wrong."""
     parts = datagram.split(b"\n")
     head = parts[0].split()
-    if len(head) != 2 or head[0] != b"CSIB" or not head[1].isdigit() or int(head[1]) != len(parts) - 1:
+    if len(head) not in (2, 3) or head[0] != b"CSIB" or not head[1].isdigit() or int(head[1]) != len(parts) - 1:
         raise ProtocolError(f"bad CSIB datagram: header {parts[0][:40]!r}, {len(parts) - 1} lines")
-    return parts[1:]
+    sent_at = None
+    if len(head) == 3:
+        try:
+            sent_at = float(head[2])
+        except ValueError:
+            sent_at = math.nan
+        if not math.isfinite(sent_at):
+            raise ProtocolError(f"bad CSIB datagram: send time {head[2][:40]!r}")
+    return parts[1:], sent_at
 
 
 def encode(msg: Message) -> bytes:

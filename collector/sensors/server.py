@@ -162,8 +162,11 @@ class SensorServer:
                         self.dropped += 1
                     else:
                         self._send_frame(addr, frame, seq, batch)
+                # On the lockstep clock the batch carries its simulated send time: the host stamps its frames
+                # with it, so they need not reach the host before its clock moves on (collector.clock, Peer).
+                sent_at = self.clock.now() if self._ledger else None
                 for i in range(0, len(batch or ()), p.MAX_BATCH):
-                    if self._sendto(p.encode_batch(batch[i:i + p.MAX_BATCH]), addr):
+                    if self._sendto(p.encode_batch(batch[i:i + p.MAX_BATCH], sent_at), addr):
                         self.sent_datagrams += 1
                 with self._lock:
                     self._sent += len(times)

@@ -145,7 +145,15 @@ class SensorProcess:
 
     # -- collector.clock.Peer -------------------------------------------------------------------
 
+    # Waited for by the host clock's `sync` only, not by every `sleep` (collector.clock.Peer): the child computes
+    # a capture's frames while the host flies its steps, the host's client stamps them with the simulated time
+    # of their batch, and every look the host takes at what the sensors did (ACK, DONE, STATUS) is a `sync`.
+    relaxed = True
+
     def start(self, t: float) -> None:
+        while self._outstanding and self._conn.poll():  # answers already here: read them, so neither pipe fills
+            self._apply(self._conn.recv())
+            self._outstanding -= 1
         rows = self._rows(self._shipped_t)
         if len(rows):
             self._shipped_t = float(rows[-1, 0])
