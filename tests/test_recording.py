@@ -218,12 +218,24 @@ def test_recapture_replaces_the_file_and_is_logged(tmp_path):
     assert not list((w.run_dir / "captures").glob(".*"))
 
 
+def test_meta_json_keeps_one_line_per_capture_record(tmp_path):
+    rng = np.random.default_rng(6)
+    w = new_writer(tmp_path)
+    for t in TARGETS[:3]:
+        w.write_capture(t, capture(rng), {}, [], 1, info={"frames": {"1": 4}, "sensors": {"1": {"bad": 0}}})
+    text = (w.run_dir / "meta.json").read_text()
+    assert json.loads(text) == w.meta
+    records = [line for line in text.splitlines() if '"sha256"' in line]
+    assert len(records) == 3 and all(line.rstrip(",").endswith("}}}") for line in records)
+
+
 @pytest.mark.parametrize("fail_on", ["capture", "meta"])
 def test_disk_full_raises_clearly_and_leaves_previous_files_intact(tmp_path, monkeypatch, fail_on):
     rng = np.random.default_rng(5)
     w = new_writer(tmp_path)
     w.write_capture(TARGETS[0], capture(rng), {}, [], 1)
     snapshot = {p: p.read_bytes() for p in w.run_dir.rglob("*") if p.is_file()}
+    before = w.meta
     real_fsync = os.fsync
 
     def fsync(fd):
@@ -240,6 +252,7 @@ def test_disk_full_raises_clearly_and_leaves_previous_files_intact(tmp_path, mon
     for p, data in snapshot.items():
         assert p.read_bytes() == data, p
     assert w.done_points() == {TARGETS[0].point_id}
+    assert w.meta == before, "a failed write leaves the writer's meta as it was (nothing shared was changed)"
     monkeypatch.undo()
     assert RunWriter.open(w.run_dir).done_points() == {TARGETS[0].point_id}
     assert len(read_run(w.run_dir).frames) == 12

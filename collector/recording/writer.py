@@ -56,8 +56,19 @@ def _write(path: Path, write: Any) -> None:
         raise RecordingWriteError(path, e) from e
 
 
+def json_text(data: Any, levels: int = 3, indent: str = "") -> str:
+    """JSON with the objects of the first `levels` levels one member a line and everything deeper compact: a
+    capture's record in meta.json is one line. `json.dumps(indent=...)` runs the pure-Python encoder over the
+    whole file, which grows with every capture (a 5x5 run rewrites it 605 times); this uses the C one."""
+    if levels <= 0 or not isinstance(data, dict) or not data:
+        return json.dumps(data, allow_nan=False, separators=(", ", ": "))
+    inner = indent + " "
+    body = ",\n".join(f"{inner}{json.dumps(str(k))}: {json_text(v, levels - 1, inner)}" for k, v in data.items())
+    return "{\n" + body + "\n" + indent + "}"
+
+
 def _write_json(path: Path, data: dict) -> None:
-    text = json.dumps(data, indent=1, sort_keys=False, allow_nan=False) + "\n"
+    text = json_text(data) + "\n"
     _write(path, lambda f: f.write(text.encode("utf-8")))
 
 
@@ -171,6 +182,15 @@ class RunWriter:
     def meta(self) -> dict:
         return copy.deepcopy(self._meta)
 
+    def _progress_copy(self) -> dict:
+        """The meta a capture changes, copied as deep as `write_capture` writes into it (its progress and csi),
+        the rest shared: a deep copy of a whole 5x5 run's meta for every capture costs more than its parquet."""
+        meta = {**self._meta, "csi": {**self._meta["csi"]}}
+        prog = meta["progress"] = {**self._meta["progress"]}
+        for key, value in prog.items():
+            prog[key] = list(value) if isinstance(value, list) else {**value} if isinstance(value, dict) else value
+        return meta
+
     def done_points(self) -> set[int]:
         return set(self._meta["progress"]["done"])
 
@@ -212,15 +232,16 @@ class RunWriter:
         if old is not None and target.point_id in self.done_points():
             # Replacing a done capture: a crash between the file's rename and meta.json's update leaves a new,
             # whole file under the old hash. Say so first; verification then falls back to the full read.
-            meta = self.meta
-            meta["progress"]["captures"][str(target.point_id)]["replacing"] = True
+            meta = self._progress_copy()
+            records = meta["progress"]["captures"]
+            records[str(target.point_id)] = {**records[str(target.point_id)], "replacing": True}
             self._save(meta)
         _write(path, lambda f: pq.write_table(table, f, compression="zstd"))
         try:
             digest = file_sha256(path)
         except OSError as e:
             raise RecordingWriteError(path, e) from e
-        meta = self.meta
+        meta = self._progress_copy()
         prog, pid = meta["progress"], target.point_id
         prog.setdefault("captures", {})[str(pid)] = {"sha256": digest, "rows": table.num_rows, "attempt": attempt,
                                                      "time": now(), **(info or {})}
