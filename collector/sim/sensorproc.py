@@ -1,13 +1,13 @@
 """The simulated sensors in their own process: the host's second core computes the CSI.
 
 `SensorProcess` forks a child that runs `SimSensors` (the same UDP servers and world as in-process) on its
-own lockstep `SimClock`, and is a *peer* of the host's clock (collector.clock.Peer): whenever host time
-moves to t, the host ships the drone's new true-pose history rows (t, x, y, z, yaw, pitch, roll at the
-physics rate) down a pipe and the child moves its clock to t, so its sensors send every frame due by then
-while the host runs its own control step. The host's clock barrier then waits for the child's answer: how
-many datagrams it has sent to the host (the barrier waits until the client handled them all) and how many
-of the host's it has handled. The child interpolates the pose exactly as `SimTello.true_pose` does, from the
-same rows, so a run is the same bit for bit in either layout (tests/test_determinism.py).
+own lockstep `SimClock`, and is a relaxed *peer* of the host's clock (collector.clock.Peer): every few host
+steps (and at every `sync`), the host ships those steps' times and the drone's new true-pose history rows
+(t, x, y, z, yaw, pitch, roll at the physics rate) down a pipe, and the child moves its clock to each time in
+turn, so its sensors send every frame due by then while the host flies on. The host's `sync` waits for the
+child's answers: how many datagrams it has sent to the host (the barrier waits until the client handled them
+all) and how many of the host's it has handled. The child interpolates the pose exactly as `SimTello.true_pose`
+does, from the same rows, so a run is the same bit for bit in either layout (tests/test_determinism.py).
 
 Only for a lockstep clock, a `SimTello` truth and no fault plan (fault counters live in the host); every
 other case keeps the in-process sensors.
@@ -30,6 +30,10 @@ from collector.sim.world import WorldSettings
 log = logging.getLogger("ciuav.sim.sensorproc")
 Address = tuple[str, int]
 HISTORY_S = 130.0  # poses the child keeps (the drone keeps 120 s)
+# Host steps per message to the child: fewer pipe round trips, while the child still starts on a capture's frames
+# a few steps after the host (a `sync`, as at a capture's end, ships what is pending at once).
+STEPS_PER_MESSAGE = 4
+PHYSICS_SLACK_S = 1e-12  # SimTello steps its physics while t + dt <= clock + this
 
 
 def history_of(truth: Any) -> Callable[[float], np.ndarray] | None:
@@ -76,6 +80,7 @@ def _child(conn: Any, host_end: Any, grid: Grid, settings: WorldSettings, start:
     truth = _Truth()
     sim = SimSensors(grid, truth, clock, settings)
     host: Address | None = None
+    ahead = np.zeros((0, 7))  # shipped rows past the step being simulated
     conn.send(("addresses", sim.addresses))
     try:
         while True:
@@ -88,13 +93,18 @@ def _child(conn: Any, host_end: Any, grid: Grid, settings: WorldSettings, start:
                 host = tuple(msg[1])
                 clock.attach(host, local=False)  # counted for the host; the host's barrier waits for it
                 conn.send(("ok",))
-            elif kind == "step":
-                _, t, rows, posted = msg
-                truth.add(rows)
-                clock.advance_to(t)
-                for addr, n in posted.items():  # the host's datagrams up to t: the servers may handle them now
-                    clock.set_ledger(addr, posted=n)
-                clock.sync()
+            elif kind == "steps":
+                _, steps, rows = msg
+                ahead = np.concatenate([ahead, rows])
+                for t, posted in steps:  # each host step in turn: frames are due, and stamped, as in lockstep
+                    # the rows the host had at t (its physics never runs past its clock), as if shipped then
+                    k = int(np.searchsorted(ahead[:, 0], t + PHYSICS_SLACK_S, side="right"))
+                    truth.add(ahead[:k])
+                    ahead = ahead[k:]
+                    clock.advance_to(t)
+                    for addr, n in posted.items():  # the host's datagrams up to t: the servers may handle them now
+                        clock.set_ledger(addr, posted=n)
+                    clock.sync()
                 handled = {addr: clock.ledger(addr)[1] for addr in posted}
                 conn.send(("at", t, clock.ledger(host)[0] if host else 0, handled, clock.stalls))
             elif kind == "close":
@@ -133,6 +143,7 @@ class SensorProcess:
         self._sent_t: float | None = None
         self._sent_posted: dict[Address, int] = {}
         self._outstanding = 0
+        self._pending: list[tuple[float, dict[Address, int]]] = []
         self.child_stalls = 0
         clock.add_peer(self)
 
@@ -154,16 +165,26 @@ class SensorProcess:
         while self._outstanding and self._conn.poll():  # answers already here: read them, so neither pipe fills
             self._apply(self._conn.recv())
             self._outstanding -= 1
+        self._sent_posted = {addr: self.clock.ledger(addr)[0] for addr in self.addresses.values()}
+        self._pending.append((t, self._sent_posted))
+        self._sent_t = t
+        if len(self._pending) >= STEPS_PER_MESSAGE:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Ship the pending steps (each with the host's datagram counts at that step) and the pose rows so far."""
+        if not self._pending:
+            return
         rows = self._rows(self._shipped_t)
         if len(rows):
             self._shipped_t = float(rows[-1, 0])
-        self._sent_posted = {addr: self.clock.ledger(addr)[0] for addr in self.addresses.values()}
-        self._conn.send(("step", t, rows, self._sent_posted))
-        self._sent_t = t
+        self._conn.send(("steps", self._pending, rows))
+        self._pending = []
         self._outstanding += 1
 
     def catch_up(self, t: float) -> None:
         while True:
+            self._flush()
             while self._outstanding:
                 self._apply(self._conn.recv())
                 self._outstanding -= 1
