@@ -60,6 +60,12 @@ class FloorCamera:
             self._unit_to_floor[i] = [[right[0] * side_m, -up[0] * side_m, top_left[0]],
                                       [right[1] * side_m, -up[1] * side_m, top_left[1]], [0.0, 0.0, 1.0]]
             self._corners[i] = (self._unit_to_floor[i] @ np.array([[0, 1, 1, 0], [0, 0, 1, 1], [1, 1, 1, 1]])).T
+        # Per marker and tile level: tile pixels -> floor. Tile pixel (u, v) has its centre at unit coordinates
+        # ((u, v) + 0.5) / n, n the tile's side in pixels.
+        self._mip = np.array(MIP_PX_PER_CELL, float)
+        side_px = [(MARKER_CELLS + 2 * QUIET_CELLS) * p for p in MIP_PX_PER_CELL]  # the tiles' sides
+        pixel_to_unit = np.array([[[1.0 / n, 0.0, 0.5 / n], [0.0, 1.0 / n, 0.5 / n], [0.0, 0.0, 1.0]] for n in side_px])
+        self._unit_to_pixel = self._unit_to_floor[:, None] @ pixel_to_unit[None]  # (markers, levels, 3, 3)
         h, w = self.intrinsics.height, self.intrinsics.width
         # A noise bank taller than one frame: each frame takes a random window (cheap, reproducible).
         self._noise = np.rint(self.rng.normal(0.0, noise_std, (4 * h, w))).astype(np.int16)
@@ -85,19 +91,16 @@ class FloorCamera:
         lo, hi = np.maximum(lo, 0), np.minimum(hi, [w, h])
         visible = np.flatnonzero(in_front & np.all(lo < hi, axis=1))
         cells = MARKER_CELLS + 2 * QUIET_CELLS
-        screen_px_per_cell = np.linalg.norm(px - np.roll(px, 1, axis=1), axis=2).max(axis=1) / cells
-        for i in visible:
-            # The smallest tile still at least as fine as the screen: less aliasing, less work.
-            level = next((j for j in range(len(MIP_PX_PER_CELL) - 1, -1, -1)
-                          if MIP_PX_PER_CELL[j] >= screen_px_per_cell[i]), 0)
-            tile = self._tiles[i][level]
-            n = tile.shape[0]  # tile pixel (u, v) has its centre at unit coordinates ((u, v) + 0.5) / n
-            pixel_to_unit = np.array([[1.0 / n, 0.0, 0.5 / n], [0.0, 1.0 / n, 0.5 / n], [0.0, 0.0, 1.0]])
+        screen_px_per_cell = np.linalg.norm(px[visible] - np.roll(px[visible], 1, axis=1), axis=2).max(axis=1) / cells
+        # The smallest tile still at least as fine as the screen: less aliasing, less work.
+        levels = np.maximum((self._mip[None, :] >= screen_px_per_cell[:, None]).sum(axis=1) - 1, 0)
+        # Every visible tile's homography (tile pixel -> its box of the image) in one batch of 3 x 3 products.
+        homographies = (self.k @ floor_to_cam) @ self._unit_to_pixel[visible, levels]
+        homographies[:, :2] -= lo[visible][:, :, None] * homographies[:, 2:3]  # shift to the box's corner
+        for i, level, homography in zip(visible.tolist(), levels.tolist(), homographies, strict=True):
             (x0, y0), (x1, y1) = lo[i], hi[i]
-            shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-            homography = shift @ self.k @ floor_to_cam @ self._unit_to_floor[i] @ pixel_to_unit
-            cv2.warpPerspective(tile, homography, (int(x1 - x0), int(y1 - y0)), dst=image[y0:y1, x0:x1],
-                                flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+            cv2.warpPerspective(self._tiles[i][level], homography, (int(x1 - x0), int(y1 - y0)),
+                                dst=image[y0:y1, x0:x1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
         if self.blur > 0:
             image = cv2.GaussianBlur(image, (0, 0), self.blur)
         row = int(self.rng.integers(0, self._noise.shape[0] - h))
