@@ -229,6 +229,7 @@ class Rig:
         self.truth: TruePose | None = None
         self.swap_battery: Callable[[], None] | None = _ask_for_battery
         self.console_emulators: dict = {}  # sensor id -> ConsoleEmulator, for `serial: emulated` sensors
+        self._prefetch = None  # the simulated camera one frame ahead (collector.sim.prefetch), if the mission flies it
         try:
             self._build(grid, hw, opts)
         except BaseException:
@@ -302,9 +303,16 @@ class Rig:
 
         plan = opts.faults
         camera = FloorCamera(grid.aruco, TELLO.camera, opts.seed)
+        if plan is None and opts.drone == "sim" and not opts.autopilot and getattr(self.clock, "lockstep", False):
+            from collector.sim.prefetch import PrefetchingCamera
+
+            camera = self._prefetch = PrefetchingCamera(camera)
+            self._closers.append(camera.close)
         self.sim_drone = make_drone("sim", clock=self.clock, grid=grid, seed=opts.seed,
                                     camera=FaultyCamera(camera, plan, self.clock) if plan else camera,
                                     faults=(plan.drone if plan and plan.drone else None) or SimFaults())
+        if self._prefetch is not None:
+            self._prefetch.attach(self.sim_drone)
         if plan is not None:
             self.sim_drone = plan.wrap_drone(self.sim_drone, self.clock)
         self.truth = self.sim_drone.true_pose
@@ -340,6 +348,8 @@ class Rig:
         # the simulated camera's evenly lit floor needs one threshold pass; real (and emulated) video keeps two
         windows = {"threshold_windows": SIM_THRESHOLD_WINDOWS} if self.drone is self.sim_drone is not None else {}
         detector = MarkerDetector(self.grid.aruco, profile.camera, camera_offset=profile.camera_offset, **windows)
+        if self._prefetch is not None:  # the markers of the frames rendered ahead go to this detector
+            self._prefetch.attach(self.sim_drone, detector)
         return PoseEstimator(detector, EstimatorConfig())
 
     def close(self) -> None:

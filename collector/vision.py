@@ -76,6 +76,8 @@ class MarkerDetector:
         one pass over the image. OpenCV's default (3, 23, 10) makes three passes; two are enough for
         a 320 x 240 floor camera and cost 40 % less, which matters at 10 Hz inside a fast simulation.
         Widen it for uneven real lighting."""
+        self._args = (aruco, intrinsics, camera_offset, dist_coeffs, max_reproj_px, threshold_windows)
+        self._ahead: tuple[np.ndarray, list[np.ndarray], np.ndarray] | None = None
         self.intrinsics = intrinsics or CameraIntrinsics()
         self.camera_offset = np.asarray(camera_offset, float).reshape(3)
         self.k = self.intrinsics.matrix
@@ -92,8 +94,20 @@ class MarkerDetector:
                                      self.dictionary, ids)
         self.known_ids = set(ids.tolist())
 
+    def twin(self) -> MarkerDetector:
+        """A detector with the same settings (OpenCV's detector object is not shared between threads)."""
+        return MarkerDetector(*self._args)
+
+    def found_ahead(self, image: np.ndarray, corners: list[np.ndarray], ids: np.ndarray) -> None:
+        """What `detect_markers` of a twin found in this very image (collector.sim.prefetch): the next call
+        on this image object takes it instead of searching again."""
+        self._ahead = (image, corners, ids)
+
     def detect_markers(self, image: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Corners and ids of the markers that belong to this floor."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] is image:
+            return list(ahead[1]), ahead[2].copy()
         if image.ndim == 3:
             image = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
         corners, ids, _ = self.detector.detectMarkers(image)
