@@ -1,11 +1,11 @@
 """Collection benchmark: the whole 5x5 mission in the simulator, vision in the loop, `make collect` defaults.
 
-Prints wall time, simulated flight time and the ratio (target: >= 40x real time, under 3 minutes),
-the share of flight time spent capturing (target >= 0.75), tour cost against its lower bound
-(target within 5 %), the pose-estimate (label) error against the simulator's truth, frames lost, the
-machine's load average, and with py-spy the share of CPU samples per component (vision, sensors, Rerun,
-control, ...; bench/profile_components.py). `--old DIR` runs a checkout of another commit first, in the
-same way, so both sets of figures come from one run on one machine.
+Prints wall time, CPU time (user + sys of every process of the run), simulated flight time and the ratio
+(target: >= 40x real time, under 3 minutes), the share of flight time spent capturing (target >= 0.75), tour
+cost against its lower bound (target within 5 %), the pose-estimate (label) error against the simulator's
+truth, frames lost, the machine's load average, and with py-spy the share of CPU samples per component
+(vision, sensors, Rerun, control, ...; bench/profile_components.py). `--old DIR` runs a checkout of another
+commit first, in the same way, so both sets of figures come from one run on one machine.
 
     python bench/bench_collect.py [--grid grids/5x5.yaml] [--no-rerun] [--old /tmp/old] [--py-spy PATH]
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -40,14 +41,16 @@ def run_one(checkout: Path, grid: Path, rerun: bool, py_spy: str | None, rate: i
             cmd = [py_spy, "record", "-r", str(rate), "--threads", "--subprocesses", "--nonblocking", "--format",
                    "raw", "-o", str(raw), "--", *cmd]
         env = {**os.environ, "PYTHONPATH": str(checkout), "MPLBACKEND": "Agg"}
-        load0 = os.getloadavg()
+        load0, use0 = os.getloadavg(), resource.getrusage(resource.RUSAGE_CHILDREN)
         out = subprocess.run(cmd, cwd=checkout, env=env, capture_output=True, text=True, check=False)
-        load1 = os.getloadavg()
+        load1, use1 = os.getloadavg(), resource.getrusage(resource.RUSAGE_CHILDREN)
         line = next((x for x in out.stdout.splitlines() if x.startswith("BENCH ")), None)
         if line is None:
             raise SystemExit(f"collect in {checkout} failed:\n{out.stderr[-3000:]}")
         result = json.loads(line[6:])
         result["load"] = (load0[0], load1[0])
+        # CPU seconds of the run and every process it waited for (the sensors' process; py-spy too, if on)
+        result["cpu"] = (use1.ru_utime - use0.ru_utime, use1.ru_stime - use0.ru_stime)
         result["profile"] = components(raw) if py_spy and raw.exists() else None
         if os.environ.get("BENCH_KEEP_PROFILE") and raw.exists():
             shutil.copy(raw, os.environ["BENCH_KEEP_PROFILE"] + f".{checkout.name}.raw")
@@ -64,6 +67,9 @@ def report(name: str, grid: Path, r: dict, rate: int) -> None:
           f"load average {r['load'][0]:.1f} before, {r['load'][1]:.1f} after (1 min, {os.cpu_count()} CPUs)")
     print(f"  wall time                 {wall:8.1f} s   (target < 180 s for 5x5)")
     print(f"  simulated flight time     {flight:8.1f} s   -> {flight / wall:.1f}x real time (target >= 40x)")
+    user, system = r["cpu"]
+    print(f"  CPU time (user + sys)     {user + system:8.1f} s   ({user:.1f} + {system:.1f}; all processes of the run"
+          f"{', py-spy included' if r['profile'] is not None else ''}: {(user + system) / wall:.2f} cores busy)")
     print(f"  share capturing           {share:8.3f}     (target >= 0.75)")
     print(f"  tour cost / lower bound   {s['tour_cost_s']:.0f} s / {s['tour_lower_bound_s']:.0f} s = "
           f"{ratio:.4f} (target <= 1.05); length {s['tour_length_m']} m")

@@ -66,6 +66,16 @@ class VisionFix:
 SIM_THRESHOLD_WINDOWS = (7, 7, 10)
 
 
+_LAST_FOUND: tuple[np.ndarray, list[np.ndarray], np.ndarray] | None = None  # the latest `detect`'s image, markers
+
+
+def markers_found_in(image: np.ndarray) -> tuple[list[np.ndarray], np.ndarray] | None:
+    """(corners, ids) if the latest `MarkerDetector.detect` in this process searched this very image object, else
+    None: the flight log outlines the markers the estimator used without searching the image again."""
+    last = _LAST_FOUND
+    return (last[1], last[2]) if last is not None and last[0] is image else None
+
+
 class MarkerDetector:
     """Finds the floor markers in a grey image and solves one camera pose from all of them."""
 
@@ -128,6 +138,8 @@ class MarkerDetector:
         if image is None or image.size == 0:
             return None
         corners, ids = self.detect_markers(image)
+        global _LAST_FOUND
+        _LAST_FOUND = (image, corners, ids)
         if len(ids) == 0:
             return None
         obj, img = self.board.matchImagePoints(corners, ids)

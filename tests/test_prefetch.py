@@ -58,3 +58,15 @@ def test_markers_found_ahead_apply_to_that_image_object_only() -> None:
     detector.found_ahead(image, corners, ids)
     again = detector.detect_markers(image)
     assert np.array_equal(again[1], ids) and all(np.array_equal(a, b) for a, b in zip(again[0], corners, strict=True))
+
+
+def test_the_flight_log_gets_the_markers_of_the_image_the_estimator_searched() -> None:
+    from collector.vision import markers_found_in
+
+    camera = FloorCamera(GRID.aruco, seed=2)
+    detector = MarkerDetector(GRID.aruco, threshold_windows=SIM_THRESHOLD_WINDOWS)
+    image = camera.render(np.array([3.2, 3.1, 1.2]), 10.0)
+    fix = detector.detect(image)
+    corners, ids = markers_found_in(image)
+    assert fix is not None and tuple(int(i) for i in ids) == fix.marker_ids and len(corners) == len(ids)
+    assert markers_found_in(image.copy()) is None  # another image object: the log searches it itself

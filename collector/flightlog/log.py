@@ -172,10 +172,13 @@ class FlightLog:
             else:
                 self.rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=np.asarray(rows, float)))
 
-    def _write_camera(self, t: float, image: np.ndarray, estimate: tuple | None, attitude: tuple[float, float]) -> None:
+    def _write_camera(self, t: float, image: np.ndarray, estimate: tuple | None, attitude: tuple[float, float],
+                      found: tuple | None = None) -> None:
         self._at(t)
         self.rec.log("camera/image", rr.Image(image).compress(jpeg_quality=70))
-        corners, ids = self._detector.detect_markers(image) if self._detector is not None else ([], [])
+        if found is None:
+            found = self._detector.detect_markers(image) if self._detector is not None else ([], [])
+        corners, ids = found
         if len(ids):
             strips = [np.vstack([c.reshape(4, 2), c.reshape(4, 2)[:1]]) for c in corners]
             self.rec.log("camera/markers", rr.LineStrips2D(strips, colors=(0, 255, 0), radii=1.0,
@@ -268,7 +271,11 @@ class FlightLog:
         if estimate is not None:
             self._estimate = estimate
         if image is not None and self._due("camera", t, self.CAMERA_PERIOD_S):
-            self._submit(self._write_camera, t, image, self._estimate if estimate is not None else None, attitude)
+            from collector.vision import markers_found_in  # (lazy, as the detector: OpenCV only when logging video)
+
+            # the markers the estimator found in this image, if it searched it (else the writer searches)
+            self._submit(self._write_camera, t, image, self._estimate if estimate is not None else None, attitude,
+                         markers_found_in(image))
         if self._due("sample", t, self.SAMPLE_PERIOD_S):
             est = estimate or (_NAN,) * 4
             tru = truth or (_NAN,) * 4
