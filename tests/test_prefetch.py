@@ -8,7 +8,7 @@ from _paths import ROOT
 
 from collector.clock import SimClock
 from collector.frames import camera_position
-from collector.grid import load_grid
+from collector.grid_file import load_grid
 from collector.sim.camera import FloorCamera
 from collector.sim.drone import SimTello, SimTelloSettings
 from collector.sim.prefetch import PrefetchingCamera
