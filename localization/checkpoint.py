@@ -133,10 +133,10 @@ def _memory(raw: Any, model) -> dict | None:
     X, mask, y = (np.asarray(raw[k].numpy()) for k in ("X", "mask", "y"))
     if X.ndim != 3 or X.shape[1:] != (model.n_sensors, model.f) or mask.shape != X.shape[:2] or y.shape != (len(X), 3):
         raise ValueError(f"memory arrays do not fit the model: X {X.shape}, mask {mask.shape}, y {y.shape}")
-    k, t = int(raw["k"]), float(raw["t"])
-    if k < 1 or not t >= 0:
-        raise ValueError(f"memory k must be >= 1 and t >= 0, got {k}, {t}")
-    return {"space": raw["space"], "k": k, "t": t, "X": X.astype(np.float32), "mask": mask.astype(bool),
+    k, t, rho = int(raw["k"]), float(raw["t"]), float(raw.get("rho", math.inf))  # no rho: written before the ratio test
+    if k < 1 or not t >= 0 or not rho > 0:
+        raise ValueError(f"memory k must be >= 1, t >= 0 and rho > 0, got {k}, {t}, {rho}")
+    return {"space": raw["space"], "k": k, "t": t, "rho": rho, "X": X.astype(np.float32), "mask": mask.astype(bool),
             "y": y.astype(np.float32)}
 
 

@@ -5,6 +5,7 @@ Made by localization.train, saved and loaded by localization.checkpoint.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -32,7 +33,7 @@ class Trained:
     wall_time_s: float = 0.0
     n_train: int = 0
     meta: dict = field(default_factory=dict)  # plain types: preprocessing, sensor ids, subcarriers, data
-    # SiS's fingerprint memory (localization.models.memory): {"space", "k", "t", "X", "mask", "y"} or None
+    # SiS's fingerprint memory (localization.models.memory): {"space", "k", "t", "rho", "X", "mask", "y"} or None
     memory: dict | None = None
     _memory_index: FingerprintMemory | None = field(default=None, repr=False, compare=False)
 
@@ -49,8 +50,8 @@ class Trained:
         regressed = self.regress(X, mask)
         if not self.memory or self.memory["t"] == 0 or len(regressed) == 0:
             return regressed
-        retrieved, d = self.memory_index().query(self.features(X, mask, self.memory["space"]), self.memory["k"])
-        return blend(regressed, retrieved, d, self.memory["t"])
+        retrieved, d, r = self.memory_index().query(self.features(X, mask, self.memory["space"]), self.memory["k"])
+        return blend(regressed, retrieved, d, self.memory["t"], r, self.memory.get("rho", math.inf))
 
     def regress(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """The network's own fused positions (N, 3), without the fingerprint memory."""
@@ -77,10 +78,12 @@ class Trained:
             self._memory_index = FingerprintMemory(self.features(m["X"], m["mask"], m["space"]), m["y"])
         return self._memory_index
 
-    def attach_memory(self, X: np.ndarray, mask: np.ndarray, y: np.ndarray, space: str, k: int, t: float) -> None:
-        """Keep (X, mask, y) as the fingerprint memory, blended with threshold t (0: regression only)."""
+    def attach_memory(self, X: np.ndarray, mask: np.ndarray, y: np.ndarray, space: str, k: int, t: float,
+                      rho: float = math.inf) -> None:
+        """Keep (X, mask, y) as the fingerprint memory, blended with distance threshold t (0: regression only)
+        and ratio threshold rho (inf: no distinctiveness test; models.memory)."""
         X, mask, y = check_arrays(X, mask, y, "memory", self.model.n_sensors, self.model.f)
-        self.memory = {"space": space, "k": int(k), "t": float(t), "X": X, "mask": mask, "y": y}
+        self.memory = {"space": space, "k": int(k), "t": float(t), "rho": float(rho), "X": X, "mask": mask, "y": y}
         self._memory_index = None
 
     def predict_per_sensor(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:

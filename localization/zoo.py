@@ -21,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from localization.models.baselines import DISTANCES, KnnFingerprint, LocLite, Sslul
-from localization.models.memory import NEIGHBOURS, SPACES, FingerprintMemory, choose
+from localization.models.memory import NEIGHBOURS, SPACES, FingerprintMemory, choose, view_weights
 from localization.train import TrainConfig, Trained, refit, train_model, train_model_cv
 
 NEURAL = ("sis-mobilenet", "sis-resnet", "sis-inception", "single-task-mobilenet", "single-task-resnet",
@@ -51,53 +51,75 @@ class NeuralModel:
 
     def fit(self, X, mask, y, X_val=None, mask_val=None, y_val=None, seed: int = 0, groups=None, val_groups=None,
             folds=None) -> NeuralModel:
+        trained = self.train(X, mask, y, X_val, mask_val, y_val, seed, groups, val_groups, folds)
+        return self.attach(trained)
+
+    def train(self, X, mask, y, X_val=None, mask_val=None, y_val=None, seed: int = 0, groups=None, val_groups=None,
+              folds=None) -> dict:
+        """The network part of `fit`: the final model, the out-of-sample parts that choose the memory, and the
+        memory's rows. Kept apart so a benchmark can keep the (slow) training and rerun the (fast) choice."""
         config = replace(self.config, seed=seed)
-        space = config.memory if self.kind.startswith("sis-") else "off"
         if folds is not None:
             final, fold_models = train_model_cv(self.kind, X, mask, y, folds, config)
             parts = [(m, np.setdiff1d(np.arange(len(X)), held), held) for m, held in zip(fold_models, folds,
                                                                                          strict=True)]
-            self.chosen = f"{final.steps_run} steps ({len(folds)}-fold CV)"
+            chosen = f"{final.steps_run} steps ({len(folds)}-fold CV)"
             X_all, mask_all, y_all, g_all = X, mask, y, groups
         else:
-            chosen = train_model(self.kind, X, mask, y, X_val, mask_val, y_val, replace(config, refit=False))
+            first = train_model(self.kind, X, mask, y, X_val, mask_val, y_val, replace(config, refit=False))
             X_all, mask_all = np.concatenate([X, X_val]), np.concatenate([mask, mask_val])
             y_all = np.concatenate([y, y_val])
             g_all = None if groups is None or val_groups is None else np.concatenate([groups, val_groups])
-            final = refit(chosen, X_all, mask_all, y_all, chosen.best_step) if config.refit else chosen
-            parts = [(chosen, np.arange(len(X)), len(X) + np.arange(len(X_val)))]
-            self.chosen = f"{chosen.best_step} steps" + (", refit on train + validation" if config.refit else "")
+            final = refit(first, X_all, mask_all, y_all, first.best_step) if config.refit else first
+            parts = [(first, np.arange(len(X)), len(X) + np.arange(len(X_val)))]
+            chosen = f"{first.best_step} steps" + (", refit on train + validation" if config.refit else "")
+        return {"final": final, "parts": parts, "rows": (X_all, mask_all, y_all, g_all), "chosen": chosen}
+
+    def attach(self, trained: dict) -> NeuralModel:
+        """Choose and attach SiS's memory (the rest of `fit`) to the output of `train`."""
+        final, parts, (X_all, mask_all, y_all, g_all) = trained["final"], trained["parts"], trained["rows"]
+        self.chosen = trained["chosen"]
+        space = self.config.memory if self.kind.startswith("sis-") else "off"
         if space != "off":
             spaces = SPACES[1:] if space == "auto" else (space,)
             choices = [self._choose_memory(parts, X_all, mask_all, y_all, g_all, sp) for sp in spaces]
             choice = min(choices, key=lambda c: round(c["val_mean_error_m"], 4))  # ties: the first space
-            final.attach_memory(X_all, mask_all, y_all, choice["space"], choice["k"], choice["t"])
+            final.attach_memory(X_all, mask_all, y_all, choice["space"], choice["k"], choice["t"], choice["rho"])
             final.meta["memory_choice"] = choice
-            self.chosen += (f"; memory {choice['space']} k={choice['k']} t={choice['t']:g} (val "
-                            f"{choice['val_mean_error_m']:.3f} m, regression alone "
-                            f"{choice['val_regression_only_m']:.3f})")
+            self.chosen += (f"; memory {choice['space']} k={choice['k']} t={choice['t']:g} "
+                            f"ratio<{choice['rho']:g} (val {choice['val_mean_error_m']:.3f} m, regression alone "
+                            f"{choice['val_regression_only_m']:.3f}; unseen view weight "
+                            f"{choice['unseen_weight']:.2f})")
         self.trained = final
         return self
 
     @staticmethod
     def _choose_memory(parts, X, mask, y, groups, space: str) -> dict:
-        """k and t of the memory blend on out-of-sample rows: each (model, memory rows, validation rows)."""
-        regressed, truth, retrieved = [], [], {k: ([], []) for k in NEIGHBOURS}
+        """k, t and rho of the memory blend on out-of-sample rows: each (model, memory rows, validation rows)."""
+        regressed, truth, views, twins = [], [], [], []
+        retrieved = {k: ([], [], []) for k in NEIGHBOURS}
         for model, inside, held in parts:
             g_in = groups[inside] if _multi(groups) else None
+            g_held = groups[held] if g_in is not None else None
             memory = FingerprintMemory(model.features(X[inside], mask[inside], space), y[inside], g_in)
             F, reg = model.features(X[held], mask[held], space), model.regress(X[held], mask[held])
-            # Each validation row twice: as a repeat visit (another session where there are several) and as a
-            # position never trained on (rows near its own position skipped): the blend must serve both.
-            for away in (None, y[held]):
+            twins.append(memory.has_twin(y[held], g_held))
+            # Each validation row twice: as it comes (a repeat visit where its position is in the memory, from
+            # another session where there are several) and as a position never trained on (rows near its own
+            # position skipped); memory.view_weights weighs the two.
+            for view, away in ((0, None), (1, y[held])):
                 regressed.append(reg)
                 truth.append(y[held])
+                views.append(np.full(len(held), view))
                 for k in NEIGHBOURS:
-                    r, d = memory.query(F, k, groups[held] if g_in is not None else None, away_from=away)
-                    retrieved[k][0].append(r)
-                    retrieved[k][1].append(d)
-        cat = {k: (np.concatenate(r), np.concatenate(d)) for k, (r, d) in retrieved.items()}
-        return {"space": space, **choose(np.concatenate(regressed), cat, np.concatenate(truth))}
+                    for into, part in zip(retrieved[k], memory.query(F, k, g_held, away_from=away), strict=True):
+                        into.append(part)
+        cat = {k: tuple(np.concatenate(p) for p in parts) for k, parts in retrieved.items()}
+        no_twin = 1.0 - float(np.concatenate(twins).mean())
+        w_repeat, w_unseen = view_weights(no_twin)
+        weights = np.where(np.concatenate(views) == 1, w_unseen, w_repeat)
+        return {"space": space, "no_twin_share": no_twin, "unseen_weight": w_unseen,
+                **choose(np.concatenate(regressed), cat, np.concatenate(truth), weights)}
 
     def predict(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
         if self.trained is None:

@@ -1,4 +1,4 @@
-"""SiS's fingerprint memory: the gate, the choice on validation, retrieval that skips its own session."""
+"""SiS's fingerprint memory: the gates, the choice on validation, retrieval that skips its own session."""
 
 import math
 
@@ -44,8 +44,8 @@ def test_validation_queries_never_retrieve_their_own_session():
     F, y, rows = _world(40, 2, rng, noise=0.0)
     groups = np.tile([0, 1], 40)  # each position once per session
     memory = FingerprintMemory(F, y, groups)
-    _, d_any = memory.query(F[groups == 0], 1)
-    ret, d_other = memory.query(F[groups == 0], 1, groups[groups == 0])
+    _, d_any, _ = memory.query(F[groups == 0], 1)
+    ret, d_other, _ = memory.query(F[groups == 0], 1, groups[groups == 0])
     assert (d_any < 1e-6).all()  # itself
     np.testing.assert_allclose(ret, y[groups == 0], atol=1e-5)  # the same position, from the other session
     assert memory.d_ref > 0 and (d_other < 1e-3).all()
@@ -57,7 +57,71 @@ def test_unseen_view_skips_rows_of_the_query_position():
     rng = np.random.default_rng(2)
     F, y, rows = _world(30, 4, rng)
     memory = FingerprintMemory(F, y)
-    ret, d_seen = memory.query(F[::4], 1)
+    ret, d_seen, _ = memory.query(F[::4], 1)
     np.testing.assert_allclose(ret, y[::4], atol=1e-5)  # a twin at its own position
-    ret_far, d_far = memory.query(F[::4], 3, away_from=y[::4])
+    ret_far, d_far, _ = memory.query(F[::4], 3, away_from=y[::4])
     assert (np.linalg.norm(ret_far - y[::4], axis=1) > 0.1).all() and (d_far > d_seen).all()
+
+
+def _line_world(rng, n_pos: int = 40, per: int = 2, noise: float = 0.0):
+    """Positions 0.5 m apart on a line with smoothly varying fingerprints (neighbouring positions look alike)."""
+    x = 0.5 * np.arange(n_pos)
+    freq = rng.normal(0, 0.6, 16)
+
+    def code(p):
+        return np.c_[np.sin(np.outer(p, freq)), np.cos(np.outer(p, freq))]
+
+    rows = np.repeat(x, per)
+    F = code(rows) + noise * rng.normal(size=(len(rows), 32))
+    return F, np.c_[rows, np.zeros((len(rows), 2))], code
+
+
+def test_ratio_is_small_for_a_repeat_visit_and_near_one_between_positions():
+    rng = np.random.default_rng(3)
+    F, y, code = _line_world(rng, noise=0.03)
+    memory = FingerprintMemory(F, y)
+    repeat = code(y[::2, 0]) + 0.03 * rng.normal(size=(len(y) // 2, 32))
+    between = code(y[::2, 0][:-1] + 0.25)  # halfway to the next position
+    ret, _, r_repeat = memory.query(repeat, 1)
+    _, _, r_between = memory.query(between, 1)
+    np.testing.assert_allclose(ret, y[::2], atol=1e-6)  # the twin is at the query's own position
+    assert np.median(r_repeat) < 0.5 and np.median(r_between) > 0.8
+    # The unseen view of a repeat visit (rows at its own position skipped) looks like a query between positions.
+    _, _, r_unseen = memory.query(repeat, 1, away_from=y[::2])
+    assert np.median(r_unseen) > 0.8
+
+
+def test_ratio_gate_retrieves_repeat_visits_and_falls_back_between_positions():
+    """Repeat visits and queries between positions at the same distance from their nearest fingerprint: the
+    distance gate alone cannot serve both, the ratio test can, and the choice on validation finds it."""
+    rng = np.random.default_rng(4)
+    F, y, code = _line_world(rng, n_pos=60)
+    memory = FingerprintMemory(F, y)
+    x = y[::2, 0][:-1]
+    _, d_mid, _ = memory.query(code(x + 0.25), 1)
+    # Repeat visits pushed off their own fingerprint by as much as a query between positions is.
+    direction = rng.normal(size=(len(x), 32))
+    offset = direction / np.linalg.norm(direction, axis=1, keepdims=True) * (d_mid * memory.d_ref)[:, None]
+    queries = np.r_[code(x) + offset, code(x + 0.25)]
+    truth = np.c_[np.r_[x, x + 0.25], np.zeros((2 * len(x), 2))]
+    regressed = truth + rng.normal(0, 0.05, truth.shape)  # better than retrieval between positions (0.25 m)
+    retrieved = {k: memory.query(queries, k) for k in (1, 3)}
+    _, d, r = retrieved[1]
+    assert abs(np.median(d[: len(x)]) / np.median(d[len(x):]) - 1) < 0.05  # the distance cannot tell them apart
+    c = choose(regressed, retrieved, truth)
+    distance_only = min(v for key, v in c["scores"].items() if key.endswith("rho=inf"))
+    assert math.isfinite(c["rho"]) and c["val_mean_error_m"] < 0.7 * distance_only
+    ret, d, r = retrieved[c["k"]]
+    pred = blend(regressed, ret, d, c["t"], r, c["rho"])
+    err = np.linalg.norm(pred - truth, axis=1)
+    reg_err = np.linalg.norm(regressed - truth, axis=1)
+    assert err[: len(x)].mean() < 0.3 * reg_err[: len(x)].mean()  # repeat visits: retrieved
+    assert err[len(x):].mean() < 1.2 * reg_err[len(x):].mean()  # between positions: the regression stays
+
+
+def test_ratio_gate_only_lowers_the_weight():
+    d, r = np.array([0.0, 0.5, 1.0]), np.array([0.1, 0.5, 1.0])
+    assert (gate(d, 2.0, r, math.inf) == gate(d, 2.0)).all()
+    w = gate(d, 2.0, r, 0.5)
+    assert (w <= gate(d, 2.0)).all() and w[0] > 0.99 and w[1] == pytest.approx(0.5 * gate(d, 2.0)[1])
+    assert w[2] < 0.01 and (gate(d, 0.0, r, 0.5) == 0).all()

@@ -24,26 +24,45 @@ from sklearn.neighbors import NearestNeighbors
 
 # No t = inf: a query far from every training fingerprint (an unseen position) always falls back to the
 # regression, even when the validation rows, all near some fingerprint, cannot tell t = 8 from t = inf.
-THRESHOLDS = (0.0, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0)
+THRESHOLDS = (0.0, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0, 13.0)
+# Ratio thresholds rho of the distinctiveness test (inf: off, the distance gate alone).
+RATIOS = (math.inf, 1.0, 0.8, 0.6, 0.5, 0.4, 0.3, 0.2)
+RATIO_POWER = 8  # the ratio gate's steepness: r ~ 1 (between positions) and r << 1 (a repeat) lie close
 NEIGHBOURS = (1, 3)
 SPACES = ("off", "embedding", "input")
 UNSEEN_RADIUS_M = 0.25  # half the grid pitch: rows labelled closer belong to the query's own position
-CANDIDATES = 256  # neighbours searched when rows near the query's own position are skipped
+# The share of test queries at positions never trained on that the choice plans for at least (docs/small-data.md):
+# where the training data repeats its positions less often than this, the unseen view makes up the difference.
+UNSEEN_SHARE = 1 / 3
+CANDIDATES = 256  # neighbours searched for the ratio test and when rows near the query's own position are skipped
 _EPS = 1e-9
 
 
-def gate(d: np.ndarray, t: float) -> np.ndarray:
-    """Retrieval weight w in [0, 1] for distances d (units of d_ref) and threshold t."""
+def gate(d: np.ndarray, t: float, r: np.ndarray | None = None, rho: float = math.inf) -> np.ndarray:
+    """Retrieval weight w in [0, 1] for distances d (units of d_ref) and threshold t, times the ratio test's
+    weight for distinctiveness ratios r and ratio threshold rho (inf: no ratio test)."""
     if t == 0:
         return np.zeros_like(d)
-    if math.isinf(t):
-        return np.ones_like(d)
-    return 1.0 / (1.0 + (d / t) ** 4)
+    w = np.ones_like(d) if math.isinf(t) else 1.0 / (1.0 + (d / t) ** 4)
+    if r is not None and not math.isinf(rho):
+        w = w / (1.0 + (r / rho) ** RATIO_POWER)
+    return w
 
 
-def blend(regressed: np.ndarray, retrieved: np.ndarray, d: np.ndarray, t: float) -> np.ndarray:
-    w = gate(d, t)[:, None]
+def blend(regressed: np.ndarray, retrieved: np.ndarray, d: np.ndarray, t: float, r: np.ndarray | None = None,
+          rho: float = math.inf) -> np.ndarray:
+    w = gate(d, t, r, rho)[:, None]
     return (w * retrieved + (1.0 - w) * regressed).astype(np.float32)
+
+
+def _ratio(d: np.ndarray, labels: np.ndarray, keep: np.ndarray, radius_m: float) -> np.ndarray:
+    """d1 / d_other per query from its candidates (sorted by distance, `keep` marks those it may retrieve).
+    With no other position among the candidates, d_other is taken as the farthest candidate's distance
+    (a lower bound: the ratio comes out no smaller than the true one, i.e. the test errs towards regression)."""
+    other = keep & (np.linalg.norm(labels - labels[:, :1], axis=2) >= radius_m)
+    first = np.where(other.any(axis=1), np.argmax(other, axis=1), d.shape[1] - 1)
+    d_other = np.take_along_axis(d, first[:, None], 1)[:, 0]
+    return (d[:, 0] + _EPS) / (d_other + _EPS)
 
 
 class FingerprintMemory:
@@ -55,8 +74,12 @@ class FingerprintMemory:
         self.F, self.y = np.asarray(F, np.float32), np.asarray(y, np.float64)
         self.groups = None if groups is None else np.asarray(groups)
         self._index: dict = {}
-        d, _ = self._nn(None).kneighbors(self.F, 2)
-        spacing = d[:, 1][d[:, 1] > _EPS]
+        # d_ref: the median distance from a row to its nearest other, non-identical row (exact duplicates, which
+        # float32 rounding leaves ~1e-7 apart, are not a spacing: the tolerance is relative to the rows' norm).
+        d, _ = self._nn(None).kneighbors(self.F, min(len(self.F), 8))
+        tol = 1e-5 * (float(np.sqrt((self.F.astype(np.float64) ** 2).sum(axis=1).mean())) + _EPS)
+        apart = d[:, 1:] > tol
+        spacing = d[:, 1:][np.arange(len(d)), np.argmax(apart, axis=1)][apart.any(axis=1)]
         self.d_ref = float(np.median(spacing)) if len(spacing) else 1.0
 
     def _nn(self, exclude) -> NearestNeighbors:
@@ -68,47 +91,84 @@ class FingerprintMemory:
         return self._index[exclude][0]
 
     def query(self, F: np.ndarray, k: int = 1, groups: np.ndarray | None = None, away_from: np.ndarray | None = None,
-              radius_m: float = UNSEEN_RADIUS_M) -> tuple[np.ndarray, np.ndarray]:
-        """(retrieved positions (N, 3), nearest distance / d_ref (N,)). With `groups`, a query never retrieves
-        memory rows of its own group (validation that mimics a new session); with `away_from` (N, 3), never a
-        row labelled within radius_m of that position (validation that mimics a position never trained on)."""
+              radius_m: float = UNSEEN_RADIUS_M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(retrieved positions (N, 3), nearest distance / d_ref (N,), distinctiveness ratio (N,)).
+
+        The ratio is d1 / d_other: d1 the distance to the nearest row, d_other to the nearest row labelled at
+        least radius_m away from that row's label (Lowe's ratio test across positions). A repeat visit to a
+        stable fingerprint has r << 1; a query between positions has neighbours at several positions, r ~ 1.
+        With `groups`, a query never retrieves memory rows of its own group (validation that mimics a new
+        session); with `away_from` (N, 3), never a row labelled within radius_m of that position (validation
+        that mimics a position never trained on)."""
         F = np.asarray(F, np.float32)
-        out, dist = np.zeros((len(F), 3)), np.zeros(len(F))
+        out, dist, ratio = np.zeros((len(F), 3)), np.zeros(len(F)), np.ones(len(F))
         keys = [None] if groups is None or self.groups is None else list(np.unique(groups))
         for key in keys:
             q = np.arange(len(F)) if key is None else np.flatnonzero(groups == key)
             rows = self._index_rows(key)
-            n = min(len(rows), k if away_from is None else CANDIDATES)
-            d, i = self._nn(key).kneighbors(F[q], n)
-            if away_from is not None:  # keep the k nearest candidates far enough from the query's own position
-                far = np.linalg.norm(self.y[rows[i]] - away_from[q][:, None, :], axis=2) >= radius_m
+            d, i = self._nn(key).kneighbors(F[q], min(len(rows), CANDIDATES))
+            labels = self.y[rows[i]]  # (n, c, 3)
+            if away_from is not None:  # keep the candidates far enough from the query's own position
+                far = np.linalg.norm(labels - away_from[q][:, None, :], axis=2) >= radius_m
                 far[~far.any(axis=1), -1] = True  # none far enough among the candidates: the farthest one
-                pick = np.argsort(~far, axis=1, kind="stable")[:, :k]
-                d, i = np.take_along_axis(d, pick, 1), np.take_along_axis(i, pick, 1)
-                keep = np.take_along_axis(far, pick, 1)
+                pick = np.argsort(~far, axis=1, kind="stable")
+                d, labels, keep = (np.take_along_axis(d, pick, 1), np.take_along_axis(labels, pick[..., None], 1),
+                                   np.take_along_axis(far, pick, 1))
             else:
                 keep = np.ones(d.shape, bool)
-            w = keep / (d + _EPS * self.d_ref)
-            out[q] = (w[:, :, None] * self.y[rows[i]]).sum(axis=1) / w.sum(axis=1, keepdims=True)
+            w = keep[:, :k] / (d[:, :k] + _EPS * self.d_ref)
+            out[q] = (w[:, :, None] * labels[:, :k]).sum(axis=1) / w.sum(axis=1, keepdims=True)
             dist[q] = d[:, 0] / self.d_ref
-        return out.astype(np.float32), dist
+            ratio[q] = _ratio(d, labels, keep, radius_m)
+        return out.astype(np.float32), dist, ratio
+
+    def has_twin(self, y: np.ndarray, groups: np.ndarray | None = None, radius_m: float = UNSEEN_RADIUS_M
+                 ) -> np.ndarray:
+        """Per query label (N, 3): does the memory hold a row labelled within radius_m (of another group, with
+        `groups`)? The share without one is how often the data itself brings a position not in the memory."""
+        y = np.asarray(y, np.float64)
+        out = np.zeros(len(y), bool)
+        keys = [None] if groups is None or self.groups is None else list(np.unique(groups))
+        for key in keys:
+            q = np.arange(len(y)) if key is None else np.flatnonzero(groups == key)
+            rows = self._index_rows(key)
+            d, _ = NearestNeighbors(n_neighbors=1).fit(self.y[rows]).kneighbors(y[q])
+            out[q] = d[:, 0] < radius_m
+        return out
 
     def _index_rows(self, key) -> np.ndarray:
         self._nn(key)
         return self._index[key][1]
 
 
-def choose(regressed: np.ndarray, retrieved: dict[int, tuple[np.ndarray, np.ndarray]], y: np.ndarray
-           ) -> dict:
-    """The (k, t) of lowest mean validation error; ties go to the plainer model (smaller t, then k).
+def view_weights(no_twin_share: float, unseen_share: float = UNSEEN_SHARE) -> tuple[float, float]:
+    """Weights of the (repeat-visit, unseen-position) views of the validation rows.
 
-    `retrieved[k]` = (retrieved positions, distances) of the validation rows. Returns k, t, the validation
-    mean error of the choice and of plain regression, and every candidate's score."""
+    The repeat view is the data as it comes: a share `no_twin_share` of its rows already has no twin in the
+    memory (positions sampled once, e.g.). Where that share is below `unseen_share`, the unseen view gets the
+    weight that lifts the unseen share of the whole to `unseen_share`; else the repeat view alone decides."""
+    p = min(max(float(no_twin_share), 0.0), 1.0)
+    u = 0.0 if p >= unseen_share or p >= 1.0 else (unseen_share - p) / (1.0 - p)
+    return 1.0 - u, u
+
+
+def choose(regressed: np.ndarray, retrieved: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]], y: np.ndarray,
+           weights: np.ndarray | None = None, ratios: tuple[float, ...] = RATIOS) -> dict:
+    """The (k, t, rho) of lowest mean validation error; ties go to the plainer model (smaller t, then k, then
+    no ratio test).
+
+    `retrieved[k]` = (retrieved positions, distances, ratios) of the validation rows (`FingerprintMemory.query`).
+    Returns k, t, rho, the validation mean error of the choice and of plain regression, and every candidate's
+    score."""
+    weights = np.ones(len(y)) if weights is None else np.asarray(weights, np.float64)
     scores = {}
-    for k, (ret, d) in retrieved.items():
+    for k, (ret, d, r) in retrieved.items():
         for t in THRESHOLDS:
-            scores[(k, t)] = float(np.linalg.norm(blend(regressed, ret, d, t) - y, axis=1).mean())
-    plain = scores[(min(retrieved), 0.0)]
-    best = min(scores, key=lambda kt: (round(scores[kt], 4), kt[1], kt[0]))
-    return {"k": best[0], "t": best[1], "val_mean_error_m": scores[best], "val_regression_only_m": plain,
-            "scores": {f"k={k},t={t}": v for (k, t), v in scores.items()}}
+            for rho in ratios if t > 0 else (math.inf,):
+                pred = blend(regressed, ret, d, t, r, rho)
+                scores[(k, t, rho)] = float(np.average(np.linalg.norm(pred - y, axis=1), weights=weights))
+    plain = scores[(min(retrieved), 0.0, math.inf)]
+    best = min(scores, key=lambda c: (round(scores[c], 4), c[1], c[0], -c[2]))
+    return {"k": best[0], "t": best[1], "rho": best[2], "val_mean_error_m": scores[best],
+            "val_regression_only_m": plain,
+            "scores": {f"k={k},t={t},rho={rho}": v for (k, t, rho), v in scores.items()}}
