@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from localization.models.memory import FingerprintMemory, blend, choose, gate
+from localization.models.memory import UNSEEN_SHARE, FingerprintMemory, blend, choose, gate, view_weights
 
 
 def test_gate_runs_from_regression_to_retrieval():
@@ -125,3 +125,39 @@ def test_ratio_gate_only_lowers_the_weight():
     w = gate(d, 2.0, r, 0.5)
     assert (w <= gate(d, 2.0)).all() and w[0] > 0.99 and w[1] == pytest.approx(0.5 * gate(d, 2.0)[1])
     assert w[2] < 0.01 and (gate(d, 0.0, r, 0.5) == 0).all()
+
+
+def test_view_weights_make_up_the_unseen_share_the_data_lacks():
+    assert view_weights(0.5) == (1.0, 0.0) and view_weights(1.0) == (1.0, 0.0)  # the data brings enough
+    w_rep, w_uns = view_weights(0.0)
+    assert w_uns == pytest.approx(UNSEEN_SHARE) and w_rep + w_uns == pytest.approx(1.0)
+    w_rep, w_uns = view_weights(0.2)
+    assert 0 < w_uns < UNSEEN_SHARE and w_rep * 0.2 + w_uns == pytest.approx(UNSEEN_SHARE)
+
+
+def test_weights_decide_between_repeat_visits_and_unseen_positions():
+    """The same validation rows, weighted towards repeat visits or towards unseen positions, choose retrieval
+    or the regression."""
+    rng = np.random.default_rng(6)
+    F, y, _ = _world(80, 3, rng)
+    memory = FingerprintMemory(F[::3], y[::3])
+    q, truth = F[1::3], y[1::3]
+    regressed = truth + rng.normal(0, 0.3, truth.shape)
+    views = [memory.query(q, k) for k in (1, 3)], [memory.query(q, k, away_from=truth) for k in (1, 3)]
+    retrieved = {k: tuple(np.concatenate([views[0][i][j], views[1][i][j]]) for j in range(3))
+                 for i, k in enumerate((1, 3))}
+    reg2, y2 = np.r_[regressed, regressed], np.r_[truth, truth]
+    unseen = np.r_[np.zeros(len(q)), np.ones(len(q))]
+    towards_repeat = choose(reg2, retrieved, y2, np.where(unseen == 1, 0.05, 0.95))
+    towards_unseen = choose(reg2, retrieved, y2, np.where(unseen == 1, 0.95, 0.05))
+    assert towards_repeat["t"] >= 1.0 and towards_unseen["t"] < towards_repeat["t"]
+    assert towards_repeat["val_mean_error_m"] < 0.5 * towards_repeat["val_regression_only_m"]
+    assert towards_unseen["val_mean_error_m"] <= towards_unseen["val_regression_only_m"]
+
+
+def test_has_twin_looks_at_labels_of_other_groups_only():
+    y = np.array([[0.0, 0, 0], [0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    memory = FingerprintMemory(np.eye(4), y, groups=np.array([0, 1, 0, 1]))
+    np.testing.assert_array_equal(memory.has_twin(np.array([[0.1, 0, 0], [1.5, 0, 0]])), [True, False])
+    # Position 0 is in both groups, position 1 only in group 0: a group-0 query there has no twin elsewhere.
+    np.testing.assert_array_equal(memory.has_twin(y[[0, 2]], groups=np.array([0, 0])), [True, False])

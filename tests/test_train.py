@@ -267,5 +267,9 @@ def test_fingerprint_memory_predicts_and_round_trips(trained_sis, data, tmp_path
     loaded = load_checkpoint(save_checkpoint(sis, tmp_path / "mem.pt"))
     assert loaded.memory["space"] == "embedding" and loaded.memory["k"] == 1
     np.testing.assert_allclose(loaded.predict(Xv, mv), sis.predict(Xv, mv), atol=1e-6)
+    sis.attach_memory(X, m, y, "embedding", k=1, t=2.0, rho=0.5)  # with the distinctiveness test
+    loaded = load_checkpoint(save_checkpoint(sis, tmp_path / "mem-ratio.pt"))
+    assert loaded.memory["rho"] == 0.5
+    np.testing.assert_allclose(loaded.predict(Xv, mv), sis.predict(Xv, mv), atol=1e-6)
     sis.attach_memory(X, m, y, "input", k=3, t=0.0)  # t = 0: the network alone
     np.testing.assert_array_equal(sis.predict(Xv, mv), sis.regress(Xv, mv))

@@ -34,7 +34,8 @@ UNSEEN_RADIUS_M = 0.25  # half the grid pitch: rows labelled closer belong to th
 # The share of test queries at positions never trained on that the choice plans for at least (docs/small-data.md):
 # where the training data repeats its positions less often than this, the unseen view makes up the difference.
 UNSEEN_SHARE = 1 / 3
-CANDIDATES = 256  # neighbours searched for the ratio test and when rows near the query's own position are skipped
+CANDIDATES = 256  # neighbours searched when rows near the query's own position are skipped
+RATIO_CANDIDATES = 64  # neighbours searched for a row at another position (the ratio test) otherwise
 _EPS = 1e-9
 
 
@@ -106,7 +107,8 @@ class FingerprintMemory:
         for key in keys:
             q = np.arange(len(F)) if key is None else np.flatnonzero(groups == key)
             rows = self._index_rows(key)
-            d, i = self._nn(key).kneighbors(F[q], min(len(rows), CANDIDATES))
+            d, i = self._nn(key).kneighbors(F[q], min(len(rows), CANDIDATES if away_from is not None else
+                                                       RATIO_CANDIDATES))
             labels = self.y[rows[i]]  # (n, c, 3)
             if away_from is not None:  # keep the candidates far enough from the query's own position
                 far = np.linalg.norm(labels - away_from[q][:, None, :], axis=2) >= radius_m
