@@ -14,7 +14,7 @@ The sessions are simulated into --data once (`localize simulate --grid grids/5x5
 for N = 0..3, the same run as `collector.rig.simulate_session`) and reused.
 
 Usage: OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python bench/bench_memory.py [--splits small,session,points]
-       [--data /tmp/gate_data] [--cache /tmp/gate_data/cache] [--seed 0] [--retrain]
+       [--data /tmp/gate_data] [--cache /tmp/gate_data/cache] [--seed 0] [--retrain] [--unseen-share 0.5]
 Done when (issue 11): small: SiS within 10 % of the best model, the best at or below 1-NN; session and points:
 SiS at or below 0.548 m / 0.961 m and at least 15 % ahead of kNN.
 """
@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import pickle
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ import torch
 from localization import zoo
 from localization.dataset import load_dataset
 from localization.evaluate import Data, EvalSettings, _cap, prepare
+from localization.models import memory
 from localization.signal import Preprocess
 from localization.smalldata import import_small_set
 from localization.splits import cv_folds
@@ -104,7 +106,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--model", default="sis-resnet")
     parser.add_argument("--retrain", action="store_true", help="ignore a cached training")
+    parser.add_argument("--unseen-share", type=float, default=None,
+                        help="diagnostic: another floor for memory.view_weights than memory.UNSEEN_SHARE")
     args = parser.parse_args()
+    if args.unseen_share is not None:
+        zoo.view_weights = partial(memory.view_weights, unseen_share=args.unseen_share)
     torch.set_num_threads(1)
     cache = args.cache or args.data / "cache"
     cache.mkdir(parents=True, exist_ok=True)

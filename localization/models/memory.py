@@ -5,14 +5,19 @@ fingerprints are stable, a 1-NN lookup is exact at every seen position, and a re
 per position cannot match it; on positions never seen, or across sessions whose fingerprints drift, the
 regressor interpolates where retrieval cannot. So SiS predicts
 
-    pred(q) = w(q) * retrieved(q) + (1 - w(q)) * regressed(q),    w(q) = 1 / (1 + (d(q) / t)^4)
+    pred(q) = w(q) * retrieved(q) + (1 - w(q)) * regressed(q),
+    w(q) = 1 / (1 + (d(q) / t)^4) * 1 / (1 + (r(q) / rho)^8)
 
 d(q) is the distance from q to its nearest memory fingerprint, in units of the memory's own typical spacing
 d_ref (median distance from a memory row to its nearest other row), so one threshold t means the same for
-any feature scale. retrieved(q) is the inverse-distance mean of the k nearest memory labels. t = 0 is plain
-regression; a large t retrieves every query that has a near twin. k and t are chosen on validation
-predictions (`choose`), never on the test set. Fingerprints are compared in a chosen space: "embedding" (the
-fused head's input, i.e. SiS's own learned features) or "input" (its standardised amplitudes).
+any feature scale. r(q) = d(q) / d_other(q) is a distinctiveness (Lowe's ratio) test: d_other is the distance
+to the nearest row labelled at least UNSEEN_RADIUS_M away from the nearest row's label; a repeat visit to a
+stable fingerprint has r << 1, a query between positions r ~ 1. retrieved(q) is the inverse-distance mean of
+the k nearest memory labels. t = 0 is plain regression, rho = inf switches the ratio test off. k, t and rho
+are chosen on validation predictions (`choose`), never on the test set, with each validation row scored as it
+comes and as a position never trained on (`view_weights` weighs the two). Fingerprints are compared in a
+chosen space: "embedding" (the fused head's input, SiS's own learned features) or "input" (its standardised
+amplitudes).
 """
 
 from __future__ import annotations
