@@ -16,11 +16,13 @@ also learn to work with fewer sensors.
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import numpy as np
 import torch
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 from sklearn.neighbors import NearestNeighbors
@@ -285,7 +287,12 @@ class LocLite(_NeuralBase):
         self.gps = []
         for j in range(3):
             kernel = ConstantKernel(1.0) * Matern(length_scale=1.0, nu=1.5) + WhiteKernel(1e-2, (1e-8, 1e2))
-            tuned = GaussianProcessRegressor(kernel, normalize_y=True, random_state=seed).fit(C[hyper], Y[hyper, j])
+            with warnings.catch_warnings():
+                # A noise level at its lower bound only says the codes interpolate the training labels exactly;
+                # sklearn warns about it once per axis and seed, which floods `localize evaluate`'s output.
+                warnings.filterwarnings("ignore", category=ConvergenceWarning)
+                tuned = GaussianProcessRegressor(kernel, normalize_y=True, random_state=seed).fit(C[hyper],
+                                                                                                  Y[hyper, j])
             gp = GaussianProcessRegressor(tuned.kernel_, normalize_y=True, optimizer=None)
             self.gps.append(gp.fit(C[pick], Y[pick, j]))
 
