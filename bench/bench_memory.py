@@ -53,7 +53,7 @@ def sessions(root: Path) -> list[Path]:
     runs = [root / "sessions" / f"s{i}" for i in range(SESSIONS)]
     for i, run in enumerate(runs):
         if not (run / "meta.json").exists():
-            from collector.grid import load_grid
+            from collector.grid_file import load_grid
             from collector.rig import simulate_session
 
             grid = Path(__file__).resolve().parents[1] / "grids" / "5x5.yaml"
