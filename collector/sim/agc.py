@@ -87,9 +87,10 @@ def choose_gains(power_dbm: np.ndarray, rng: np.random.Generator, settings: AgcS
     wanted = 20.0 * np.log10(settings.target_rms) - settings.adc_offset_db - tracked
     lo, hi = settings.agc_range
     analog = wanted - settings.fft_nominal_db + settings.split_jitter_db * rng.standard_normal(n)
-    agc = np.clip(np.rint(analog), lo, hi)
-    fft = np.clip(np.rint(4.0 * (wanted - agc)), INT8_MIN, INT8_MAX)
-    rssi = np.clip(np.rint(power_dbm + settings.rssi_jitter_db * rng.standard_normal(n)), -127, 0)
+    # np.minimum/np.maximum: the same values as np.clip without its Python wrapper (called per step and sensor)
+    agc = np.minimum(np.maximum(np.rint(analog), lo), hi)
+    fft = np.minimum(np.maximum(np.rint(4.0 * (wanted - agc)), INT8_MIN), INT8_MAX)
+    rssi = np.minimum(np.maximum(np.rint(power_dbm + settings.rssi_jitter_db * rng.standard_normal(n)), -127), 0)
     last = float(measured[-1]) if n else (previous_dbm if previous_dbm is not None else float("nan"))
     return Gains(agc.astype(np.uint8), fft.astype(np.int8), rssi.astype(np.int8), last)
 
@@ -105,7 +106,8 @@ def quantise(field: np.ndarray, gain_db: np.ndarray, settings: AgcSettings) -> n
     raw[:, 0::2] = scaled.imag
     raw[:, 1::2] = scaled.real
     np.rint(raw, out=raw)
-    np.clip(raw, INT8_MIN, INT8_MAX, out=raw)
+    np.maximum(raw, INT8_MIN, out=raw)
+    np.minimum(raw, INT8_MAX, out=raw)
     return raw.astype(np.int8)
 
 

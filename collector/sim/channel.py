@@ -53,7 +53,7 @@ class Antennas:
 
     def sensor_amplitude(self, cos_off_boresight: np.ndarray) -> np.ndarray:
         floor = 10.0 ** (self.sensor_back_db / 10.0)
-        power = np.maximum(np.clip(cos_off_boresight, 0.0, 1.0) ** self.sensor_exponent, floor)
+        power = np.maximum(np.minimum(np.maximum(cos_off_boresight, 0.0), 1.0) ** self.sensor_exponent, floor)
         return np.sqrt(power * 10.0 ** (self.sensor_peak_dbi / 10.0))
 
     def drone_amplitude(self, uz: np.ndarray) -> np.ndarray:
@@ -88,14 +88,32 @@ class Room:
         return img
 
     def check_inside(self, points: np.ndarray, what: str) -> None:
+        if ((points >= 0.0) & (points <= self.size)).all():  # NaN fails both comparisons
+            return
         lo, hi = points.min(axis=0), points.max(axis=0)
         if np.any(lo < 0.0) or np.any(hi > np.asarray(self.size)) or not np.all(np.isfinite(points)):
             raise ValueError(f"{what} must lie inside the room 0..{self.size}, got range {lo} .. {hi}")
 
 
+_COEFFICIENTS: dict[tuple[int, bytes], tuple[Room, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+
+
 def _path_coefficients(room: Room, sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per path p and axis: the path's source point is sign[p] * drone + offset[p]; `toward` is where the
-    drone sends (sensor, its mirror images, the scatterer). All (P, 3)."""
+    drone sends (sensor, its mirror images, the scatterer). All (P, 3). Kept per room and sensor: a simulated
+    sensor asks for them once per step."""
+    key = (id(room), np.asarray(sensor, float).tobytes())
+    hit = _COEFFICIENTS.get(key)
+    if hit is not None and hit[0] is room:
+        return hit[1]
+    if len(_COEFFICIENTS) > 64:
+        _COEFFICIENTS.clear()
+    coefficients = _compute_coefficients(room, sensor)
+    _COEFFICIENTS[key] = (room, coefficients)
+    return coefficients
+
+
+def _compute_coefficients(room: Room, sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     lx, ly, h = room.size
     m = len(room.scatterers)
     sign = np.ones((room.n_paths, 3))

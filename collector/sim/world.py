@@ -87,6 +87,11 @@ class WorldSettings:
             raise ValueError(f"WorldSettings.burst_width must be 1 <= lo <= hi <= 52, got {self.burst_width!r}")
 
 
+def _mean_power(x: np.ndarray) -> np.ndarray:
+    """Mean |x|^2 per packet (row), without np.mean's Python wrapper: called per step and sensor."""
+    return np.add.reduce(x.real * x.real + x.imag * x.imag, axis=1) / np.float32(x.shape[1])
+
+
 @dataclass(frozen=True)
 class _SensorState:
     position: np.ndarray
@@ -181,12 +186,12 @@ class CsiWorld:
         if times.shape != (n,):
             raise ValueError(f"times must be ({n},) to match positions {positions.shape}, got {times.shape}")
         x = self.field(sensor_id, positions, times)
-        signal_mw = np.mean(np.abs(x) ** 2, axis=1)
+        signal_mw = _mean_power(x)
         noise_var = 10.0 ** (s.thermal_noise_dbm / 10.0) + signal_mw * 10.0 ** (-s.estimation_snr_db / 10.0)
         noise = rng.standard_normal((n, 2 * N_LLTF), dtype=np.float32).view(np.complex64)
         x += noise * np.sqrt(noise_var / 2.0).astype(np.float32)[:, None]
         x = self._interference(x, signal_mw, rng)
-        power_dbm = 10.0 * np.log10(np.mean(np.abs(x) ** 2, axis=1))
+        power_dbm = 10.0 * np.log10(_mean_power(x))
         if s.random_phase:
             x *= self._receiver_phase(n, rng)
 
@@ -219,17 +224,21 @@ class CsiWorld:
         self._last_power[sensor_id] = float(out["last_power_dbm"])
         st = self._sensor(sensor_id)
         stamps = (np.rint(times * 1e6).astype(np.int64) + st.clock_offset_us) % 2**32
+        # Plain Python values in one tolist() per column, not one numpy scalar conversion per field and frame
+        lost, t_list, stamp_list = out["lost"].tolist(), times.tolist(), stamps.tolist()
+        rssi, floor = out["rssi"].tolist(), out["noise_floor"].tolist()
+        agc, fft, invalid = out["agc_gain"].tolist(), out["fft_gain"].tolist(), out["first_word_invalid"].tolist()
+        csi, raw = out["csi"], out["raw"]
         frames: list[CsiFrame | None] = []
         for i, seq in enumerate(seqs):
-            if out["lost"][i]:
+            if lost[i]:
                 frames.append(None)
                 continue
             frames.append(CsiFrame(
-                sensor_id=sensor_id, seq=int(seq), host_time=float(times[i]), timestamp=int(stamps[i]),
-                rssi=int(out["rssi"][i]), noise_floor=int(out["noise_floor"][i]),
-                agc_gain=int(out["agc_gain"][i]), fft_gain=int(out["fft_gain"][i]), channel=self.channel,
-                secondary_channel=0, cwb=0, first_word_invalid=bool(out["first_word_invalid"][i]),
-                csi=out["csi"][i], raw=out["raw"][i], fmt=ESP_RADAR, compensated=False, mac=DRONE_MAC))
+                sensor_id=sensor_id, seq=int(seq), host_time=t_list[i], timestamp=stamp_list[i],
+                rssi=rssi[i], noise_floor=floor[i], agc_gain=agc[i], fft_gain=fft[i], channel=self.channel,
+                secondary_channel=0, cwb=0, first_word_invalid=invalid[i],
+                csi=csi[i], raw=raw[i], fmt=ESP_RADAR, compensated=False, mac=DRONE_MAC))
         return frames
 
     def _interference(self, x: np.ndarray, signal_mw: np.ndarray, rng: np.random.Generator) -> np.ndarray:
