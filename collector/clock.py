@@ -193,12 +193,14 @@ class SimClock:
                 if stop is not None and stop.is_set():
                     self._waiting.pop(token, None)
                     return False
-                # Notify only when this worker's state changes (it starts waiting for t): the barrier re-checks
-                # then. Notifying on every wake-up made two waiting workers wake each other without end, a
-                # spin that took a core from the rest of the simulation between steps.
+                # Notify only when this worker's state changes (it starts waiting for t) and it was the last busy
+                # one: only the barrier cares, and it can open only then (an unbalanced ledger notifies when a
+                # datagram is handled). Notifying on every wake-up made two waiting workers wake each other
+                # without end, a spin that took a core from the rest of the simulation between steps.
                 if token is not None and self._waiting.get(token) != t:
                     self._waiting[token] = t
-                    self._cond.notify_all()
+                    if self._all_idle():
+                        self._cond.notify_all()
                 self._cond.wait(0.05)
             self._waiting.pop(token, None)
             return True
@@ -240,7 +242,8 @@ class SimClock:
             entry = self._ledger.get(tuple(at))
             if entry is not None:
                 entry[1] += n
-                self._cond.notify_all()
+                if entry[0] <= entry[1]:  # only the barrier waits for handled datagrams, and only for balance
+                    self._cond.notify_all()
 
     def wait_posted(self, address: Address) -> None:
         """A receiver about to handle a datagram from an attached endpoint: wait until the datagram is known to
@@ -265,11 +268,13 @@ class SimClock:
             entry = self._ledger.get(tuple(address))
             if entry is None:
                 return
+            before = tuple(entry)
             if posted is not None:
                 entry[0] = max(entry[0], posted)
             if handled is not None:
                 entry[1] = max(entry[1], handled)
-            self._cond.notify_all()
+            if tuple(entry) != before:  # a peer reports every endpoint at every step, mostly unchanged
+                self._cond.notify_all()
 
     def _all_idle(self) -> bool:
         return all(self._waiting.get(p, -1.0) > self._t for p in self._participants)
