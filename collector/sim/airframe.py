@@ -16,7 +16,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from collector.drone.base import AUTO_LAND_S, DroneProfile
-from collector.frames import body_vector_to_room, room_vector_to_body
 from collector.grid import Room
 
 if TYPE_CHECKING:
@@ -58,6 +57,8 @@ class Airframe:
         self._rng_wind = rng_wind
         self._noise: list[list[float]] = []
         self._noise_i = 0
+        self._wind_key: tuple[float, float] | None = None
+        self._wind_k = (1.0, 0.0)
 
     def heard_from_host(self, t: float) -> None:
         """Anything from the host (a command, a keepalive, connecting) resets the auto-land timer."""
@@ -101,10 +102,14 @@ class Airframe:
 
         cvx = cvy = cvz = 0.0
         yaw_cmd = 0.0
+        # collector.frames' body_vector_to_room / room_vector_to_body inlined, one cos and sin for both: the same
+        # arithmetic, at 100 Hz over a whole mission
+        h = math.radians(b.yaw)
+        c, sn = math.cos(h), math.sin(h)
         if self.mode == FLYING:
             lr, fb, ud, yaw = self._rc
             vf, vr = fb / 100 * p.max_horizontal_speed, lr / 100 * p.max_horizontal_speed
-            cvx, cvy = body_vector_to_room(vr, vf, b.yaw)
+            cvx, cvy = vf * c - vr * sn, -vf * sn - vr * c
             cvz = ud / 100 * p.max_vertical_speed
             yaw_cmd = yaw / 100 * p.max_yaw_rate
         elif self.mode == TAKEOFF:
@@ -120,7 +125,7 @@ class Airframe:
             ax, ay = ax * s.max_horizontal_accel / an, ay * s.max_horizontal_accel / an
         az = max(-s.max_vertical_accel, min(s.max_vertical_accel, (cvz - b.vz) / s.vertical_tau_s))
         # The tilt shows the acceleration the drone itself produces, not the wind's.
-        a_right, a_fwd = room_vector_to_body(ax, ay, b.yaw)
+        a_right, a_fwd = -ax * sn - ay * c, ax * c - ay * sn
         b.pitch = -math.degrees(math.atan2(a_fwd, G))
         b.roll = math.degrees(math.atan2(a_right, G))
         b.vx += (ax + wind[0]) * dt
@@ -143,10 +148,15 @@ class Airframe:
             self._noise, self._noise_i = self._rng_wind.standard_normal((1024, 3)).tolist(), 0
         n = self._noise[self._noise_i]
         self._noise_i += 1
-        k = math.exp(-dt / s.wind_tau_s)
-        spread = math.sqrt(1.0 - k * k)
-        for i, std in enumerate((s.wind_accel_std, s.wind_accel_std, s.wind_accel_std / 4)):
-            w[i] = k * w[i] + spread * std * n[i]
+        key = (dt, s.wind_tau_s)
+        if self._wind_key != key:  # the same two numbers every step
+            k = math.exp(-dt / s.wind_tau_s)
+            self._wind_key, self._wind_k = key, (k, math.sqrt(1.0 - k * k))
+        k, spread = self._wind_k
+        std = s.wind_accel_std
+        w[0] = k * w[0] + spread * std * n[0]
+        w[1] = k * w[1] + spread * std * n[1]
+        w[2] = k * w[2] + spread * (std / 4) * n[2]
         f = self.faults.wind_scale
         return [f * w[0], f * w[1], f * w[2]]
 
@@ -160,11 +170,11 @@ class Airframe:
             b.z = 0.0
             if self.mode == LANDING:
                 self.mode = LANDED
-        for axis, size in (("x", room.size[0]), ("y", room.size[1])):  # a wall stops it
-            v = getattr(b, axis)
-            if not 0.05 <= v <= size - 0.05:
-                setattr(b, axis, min(max(v, 0.05), size - 0.05))
-                setattr(b, "v" + axis, 0.0)
+        lx, ly = room.size[0], room.size[1]  # a wall stops it
+        if not 0.05 <= b.x <= lx - 0.05:
+            b.x, b.vx = min(max(b.x, 0.05), lx - 0.05), 0.0
+        if not 0.05 <= b.y <= ly - 0.05:
+            b.y, b.vy = min(max(b.y, 0.05), ly - 0.05), 0.0
 
     def _drain(self, dt: float) -> None:
         s, p, b = self.settings, self.profile, self.body
