@@ -381,3 +381,24 @@ def test_property_random_frames_round_trip(seed, n, layout, secondary, gains, fw
     want_labels = labels or {**{k: nan3 for k in ("pose_x", "pose_y", "pose_z", "true_x", "true_y", "true_z")},
                              "pose_valid": np.zeros(len(frames), bool), "in_tolerance": np.zeros(len(frames), bool)}
     assert_frames_equal(got, frames, want_labels, target)
+
+
+def test_frame_problems_by_column_match_the_per_frame_check():
+    """The column-wise check (the mission's hot path) says exactly what `frame_problem` says of each frame:
+    None for good frames (with and without gains), the field for an out-of-range, mistyped or non-finite one."""
+    from dataclasses import replace
+
+    from collector.recording.capture import frame_problem, frame_problems
+
+    rng = np.random.default_rng(4)
+    good = capture(rng, 6) + capture(rng, 2, gains=False)
+    assert frame_problems(good) == [None] * len(good) == [frame_problem(f) for f in good]
+    bad_values = {"rssi": 40000, "seq": 10**20, "agc_gain": np.int16(3), "cwb": True, "host_time": float("nan"),
+                  "mac": None, "timestamp": -2**63 - 1}
+    for field, value in bad_values.items():
+        frames = list(good)
+        frames[5] = replace(frames[5], **{field: value})
+        got = frame_problems(frames)
+        assert got == [frame_problem(f) for f in frames]
+        if field != "agc_gain":  # a numpy integer in range fits its column: only the per-frame check sees that
+            assert got[5] is not None and got[5].startswith(field) and got.count(None) == len(frames) - 1

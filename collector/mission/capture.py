@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from collector.labels import PoseTrack, label_frames
-from collector.recording.capture import frame_problem
+from collector.recording.capture import frame_problems
 
 if TYPE_CHECKING:
     from collector.csi.frame import CsiFrame
@@ -71,7 +71,7 @@ class PointCapture:
         """Count an attempt's frames and keep each sensor's best; returns the frames lost per sensor."""
         lost = {}
         for sid, frames in result.frames.items():
-            good = [f for f in frames if frame_problem(f) is None]
+            good = [f for f, problem in zip(frames, frame_problems(frames), strict=True) if problem is None]
             st = result.stats.get(sid)
             c = self.counts.setdefault(sid, dict.fromkeys(CLIENT_COUNTS, 0))
             c["out_of_range"] += len(frames) - len(good)

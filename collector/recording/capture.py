@@ -111,6 +111,36 @@ def frame_problem(f: CsiFrame) -> str | None:
     return None
 
 
+def frame_problems(frames: list[CsiFrame]) -> list[str | None]:
+    """`frame_problem` of every frame, one column at a time (a capture's ~1,500 frames in a few list passes,
+    not a dozen attribute checks per frame): the per-frame check runs only when a column holds something else
+    than plain in-range ints, finite floats and strings."""
+    if _columns_fit(frames):
+        return [None] * len(frames)
+    return [frame_problem(f) for f in frames]
+
+
+def _columns_fit(frames: list[CsiFrame]) -> bool:
+    for k in _STORED_FRAME_FIELDS:
+        values = [getattr(f, k, None) for f in frames]
+        types = set(map(type, values))
+        if k in _INT_RANGES:
+            if k in ("agc_gain", "fft_gain") and type(None) in types:
+                types.discard(type(None))
+                values = [v for v in values if v is not None]
+            if not types <= {int}:  # bool, numpy integers, anything else: the per-frame check decides
+                return False
+            lo, hi = _INT_RANGES[k]
+            if values and not (lo <= min(values) and max(values) <= hi):
+                return False
+        elif k == "host_time":
+            if not types <= {int, float} or (values and not np.isfinite(np.asarray(values, dtype=float)).all()):
+                return False
+        elif k in ("mac", "fmt") and not types <= {str}:
+            return False
+    return True
+
+
 def file_sha256(path: Path) -> str:
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
