@@ -235,6 +235,22 @@ def test_true_pose_history_interpolates():
         drone.true_pose(-1000.0)
 
 
+def test_poses_at_many_times_is_pose_at_bit_for_bit():
+    """The sensors' process interpolates a step's frame times in one call: the same bits as one at a time
+    (a seeded run must not depend on the process layout), before, between, on and after the samples."""
+    from collector.sim.pose_history import pose_at, poses_at
+
+    drone, clock = flying(**CALM)
+    drone.send_rc(30, 100, -20, 40)
+    clock.sleep(2.0)
+    rows = drone.pose_rows_after(-1.0)
+    rng = np.random.default_rng(2)
+    times = np.concatenate([rng.uniform(rows[0, 0] - 1.0, rows[-1, 0] + 1.0, 500), rows[::37, 0]])
+    many = poses_at(rows, times)
+    one = np.array([pose_at(rows, float(t)) for t in times])
+    assert many.shape == (len(times), 6) and np.array_equal(many.view(np.int64), one.view(np.int64))
+
+
 def test_history_is_bounded():
     drone, clock = flying(history_s=5.0)
     fly(drone, clock, (0, 0, 0, 0), 20.0, dt=0.5)

@@ -55,3 +55,20 @@ def pose_at(history: np.ndarray, t: float) -> np.ndarray:
         return history[0, 1:]
     w = (t - history[i - 1, 0]) / (history[i, 0] - history[i - 1, 0])
     return history[i - 1, 1:] + w * (history[i, 1:] - history[i - 1, 1:])
+
+
+def poses_at(history: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """`pose_at` of many times at once, (N, 6): the same arithmetic element by element, so the same bits (the
+    simulated sensors' process asks for a step's frames in one call)."""
+    times = np.asarray(times, dtype=np.float64)
+    ts = history[:, 0]
+    i = np.searchsorted(ts, times)
+    out = np.empty((len(times), history.shape[1] - 1))
+    after, before = i >= len(history), i == 0
+    out[after] = history[-1, 1:]
+    out[before] = history[0, 1:]
+    inside = ~(after | before)
+    j = i[inside]
+    w = (times[inside] - ts[j - 1]) / (ts[j] - ts[j - 1])
+    out[inside] = history[j - 1, 1:] + w[:, None] * (history[j, 1:] - history[j - 1, 1:])
+    return out

@@ -24,7 +24,7 @@ import numpy as np
 
 from collector.clock import SimClock
 from collector.grid import Grid
-from collector.sim.pose_history import pose_at
+from collector.sim.pose_history import pose_at, poses_at
 from collector.sim.world import WorldSettings
 
 log = logging.getLogger("ciuav.sim.sensorproc")
@@ -63,6 +63,13 @@ class _Truth:
             raise ValueError(f"true_pose: t={t:.3f} is before the shipped history")
         row = pose_at(h, t)
         return float(row[0]), float(row[1]), float(row[2]), float(row[3])
+
+    def positions(self, times: list[float]) -> np.ndarray:
+        """(N, 3) x, y, z at each time: `__call__`'s values, in one call."""
+        h = self.h
+        if not len(h) or (len(times) and min(times) < h[0, 0] - 1e-9):
+            raise ValueError(f"true_pose: t={min(times, default=float('nan')):.3f} is before the shipped history")
+        return poses_at(h, np.asarray(times, dtype=np.float64))[:, :3]
 
 
 def _child(conn: Any, host_end: Any, grid: Grid, settings: WorldSettings, start: float) -> None:

@@ -47,7 +47,8 @@ class SimSensors:
 
     def _batch(self, sensor_id: int, rng: np.random.Generator):
         def frames(seqs: list[int], times: list[float]):
-            positions = np.array([self.truth(t)[:3] for t in times])
+            many = getattr(self.truth, "positions", None)  # the sensors' process: all of a step's times at once
+            positions = many(times) if many is not None else np.array([self.truth(t)[:3] for t in times])
             return self.world.frame_list(sensor_id, positions, times, seqs, rng)
 
         return frames
