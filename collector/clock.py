@@ -71,7 +71,13 @@ class SimClock:
         self.speed = speed
         self._t = float(start)
         self._wall0 = time.monotonic()
-        self._cond = threading.Condition()
+        # One lock, three conditions, so a change wakes only those it concerns: `_cond` the workers waiting for a
+        # time (time moved), `_idle` the barrier (a worker waits, left, or a datagram was handled), `_posted` a
+        # receiver waiting for a datagram to be posted (a peer's report).
+        lock = threading.RLock()
+        self._cond = threading.Condition(lock)
+        self._idle = threading.Condition(lock)
+        self._posted = threading.Condition(lock)
         self._waiting: dict[int, float] = {}  # participant token -> time it waits for
         self._participants: set[int] = set()
         self._next_token = 0
@@ -151,7 +157,7 @@ class SimClock:
                               "(participants waiting %s, ledger %s): moving on", self._t, self.STALL_WALL_S,
                               self._waiting, self._ledger)
                     return
-                self._cond.wait(left)
+                self._idle.wait(left)
 
     def _balanced(self) -> bool:
         return all(self._ledger[a][0] <= self._ledger[a][1] for a in self._local)
@@ -161,6 +167,7 @@ class SimClock:
         with self._cond:
             self._t += dt
             self._cond.notify_all()
+            self._idle.notify_all()
 
     # -- participants (threads that must keep up with simulated time) --------------------------
 
@@ -176,7 +183,7 @@ class SimClock:
         with self._cond:
             self._participants.discard(token)
             self._waiting.pop(token, None)
-            self._cond.notify_all()
+            self._idle.notify_all()
 
     def wait_until(self, t: float, token: int | None = None, stop: threading.Event | None = None) -> bool:
         """Block until simulated time reaches t. Returns False if `stop` was set first."""
@@ -200,7 +207,7 @@ class SimClock:
                 if token is not None and self._waiting.get(token) != t:
                     self._waiting[token] = t
                     if self._all_idle():
-                        self._cond.notify_all()
+                        self._idle.notify_all()
                 self._cond.wait(0.05)
             self._waiting.pop(token, None)
             return True
@@ -222,7 +229,8 @@ class SimClock:
             key = tuple(address)
             self._ledger.pop(key, None)
             self._local.discard(key)
-            self._cond.notify_all()
+            self._idle.notify_all()
+            self._posted.notify_all()
 
     def attached(self, address: Address) -> bool:
         return tuple(address) in self._ledger
@@ -243,7 +251,7 @@ class SimClock:
             if entry is not None:
                 entry[1] += n
                 if entry[0] <= entry[1]:  # only the barrier waits for handled datagrams, and only for balance
-                    self._cond.notify_all()
+                    self._idle.notify_all()
 
     def wait_posted(self, address: Address) -> None:
         """A receiver about to handle a datagram from an attached endpoint: wait until the datagram is known to
@@ -253,7 +261,7 @@ class SimClock:
             entry = self._ledger.get(tuple(address))
             deadline = time.monotonic() + self.STALL_WALL_S
             while entry is not None and entry[0] <= entry[1] and time.monotonic() < deadline:
-                self._cond.wait(deadline - time.monotonic())
+                self._posted.wait(deadline - time.monotonic())
                 entry = self._ledger.get(tuple(address))
 
     def ledger(self, address: Address) -> tuple[int, int]:
@@ -273,8 +281,10 @@ class SimClock:
                 entry[0] = max(entry[0], posted)
             if handled is not None:
                 entry[1] = max(entry[1], handled)
-            if tuple(entry) != before:  # a peer reports every endpoint at every step, mostly unchanged
-                self._cond.notify_all()
+            if entry[0] != before[0]:  # a peer reports every endpoint at every step, mostly unchanged
+                self._posted.notify_all()
+            if entry[1] != before[1]:
+                self._idle.notify_all()
 
     def _all_idle(self) -> bool:
         return all(self._waiting.get(p, -1.0) > self._t for p in self._participants)
