@@ -9,7 +9,9 @@ floor, ceiling) and one bounce off each static point scatterer. Each path p has 
 Friis loss is lambda / (4 pi L), so a_p(f_k) = a_p(f_c) * f_c / f_k for every path alike: the
 frequency factor is applied once after the sum. The sum over subcarriers runs as a recurrence
 (z <- z * exp(-j 2 pi df tau)) instead of 52 complex exponentials per path, which is what makes
-hundreds of thousands of responses per second possible in pure numpy.
+hundreds of thousands of responses per second possible in pure numpy. For the few positions of one
+simulated step (up to `_DIRECT_MAX`) the recurrence's 104 small numpy calls cost more than the work:
+there every phase is computed at once and turned into cos/sin in float32 (vectorised in numpy).
 
 Units: metres, seconds, Hz; H is the amplitude ratio received / transmitted field (|H|^2 = path gain).
 """
