@@ -9,7 +9,9 @@ floor, ceiling) and one bounce off each static point scatterer. Each path p has 
 Friis loss is lambda / (4 pi L), so a_p(f_k) = a_p(f_c) * f_c / f_k for every path alike: the
 frequency factor is applied once after the sum. The sum over subcarriers runs as a recurrence
 (z <- z * exp(-j 2 pi df tau)) instead of 52 complex exponentials per path, which is what makes
-hundreds of thousands of responses per second possible in pure numpy.
+hundreds of thousands of responses per second possible in pure numpy. For the few positions of one
+simulated step (up to `_DIRECT_MAX`) the recurrence's 104 small numpy calls cost more than the work:
+there every phase is computed at once and turned into cos/sin in float32 (vectorised in numpy).
 
 Units: metres, seconds, Hz; H is the amplitude ratio received / transmitted field (|H|^2 = path gain).
 """
@@ -24,8 +26,9 @@ SPEED_OF_LIGHT = 299_792_458.0
 SUBCARRIER_SPACING_HZ = 312_500.0
 N_SUBCARRIERS = 52
 _SUBCARRIER_INDEX = np.r_[np.arange(-26, 0), np.arange(1, 27)]
+_SUBCARRIER_OFFSET = (_SUBCARRIER_INDEX + 26).astype(np.float32)  # spacings above the lowest subcarrier
 N_SURFACES = 6  # x = 0, x = Lx, y = 0, y = Ly, floor z = 0, ceiling z = H
-_DIRECT_MAX = 16  # up to this many positions the subcarrier sum uses one exponential instead of the recurrence
+_DIRECT_MAX = 32  # up to this many positions the subcarrier sum uses one exponential instead of the recurrence
 _CHUNK = 4096  # drone positions per block: keeps the (paths, chunk) working arrays in cache
 
 
@@ -52,7 +55,7 @@ class Antennas:
 
     def sensor_amplitude(self, cos_off_boresight: np.ndarray) -> np.ndarray:
         floor = 10.0 ** (self.sensor_back_db / 10.0)
-        power = np.maximum(np.clip(cos_off_boresight, 0.0, 1.0) ** self.sensor_exponent, floor)
+        power = np.maximum(np.minimum(np.maximum(cos_off_boresight, 0.0), 1.0) ** self.sensor_exponent, floor)
         return np.sqrt(power * 10.0 ** (self.sensor_peak_dbi / 10.0))
 
     def drone_amplitude(self, uz: np.ndarray) -> np.ndarray:
@@ -87,14 +90,32 @@ class Room:
         return img
 
     def check_inside(self, points: np.ndarray, what: str) -> None:
+        if ((points >= 0.0) & (points <= self.size)).all():  # NaN fails both comparisons
+            return
         lo, hi = points.min(axis=0), points.max(axis=0)
         if np.any(lo < 0.0) or np.any(hi > np.asarray(self.size)) or not np.all(np.isfinite(points)):
             raise ValueError(f"{what} must lie inside the room 0..{self.size}, got range {lo} .. {hi}")
 
 
+_COEFFICIENTS: dict[tuple[int, bytes], tuple[Room, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+
+
 def _path_coefficients(room: Room, sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per path p and axis: the path's source point is sign[p] * drone + offset[p]; `toward` is where the
-    drone sends (sensor, its mirror images, the scatterer). All (P, 3)."""
+    drone sends (sensor, its mirror images, the scatterer). All (P, 3). Kept per room and sensor: a simulated
+    sensor asks for them once per step."""
+    key = (id(room), np.asarray(sensor, float).tobytes())
+    hit = _COEFFICIENTS.get(key)
+    if hit is not None and hit[0] is room:
+        return hit[1]
+    if len(_COEFFICIENTS) > 64:
+        _COEFFICIENTS.clear()
+    coefficients = _compute_coefficients(room, sensor)
+    _COEFFICIENTS[key] = (room, coefficients)
+    return coefficients
+
+
+def _compute_coefficients(room: Room, sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     lx, ly, h = room.size
     m = len(room.scatterers)
     sign = np.ones((room.n_paths, 3))
@@ -139,13 +160,11 @@ def frequency_response(gains: np.ndarray, delays: np.ndarray, channel: int) -> n
     """H(f_k) = sum_p a_p (f_c / f_k) exp(-j 2 pi f_k tau_p) for (P, N) gains/delays: (N, 52) complex64."""
     fc = centre_frequency_hz(channel)
     f_first = fc - 26 * SUBCARRIER_SPACING_HZ
+    if gains.shape[1] <= _DIRECT_MAX:  # a few positions (a step's frames): one float32 cos/sin pass is cheaper
+        return _direct_response(gains, delays, fc, f_first, channel)
     # Phases in float64 modulo one cycle, then float32 complex for the cheap recurrence.
     z = (gains * np.exp(-2j * np.pi * np.mod(f_first * delays, 1.0))).astype(np.complex64)
     step = np.exp(-2j * np.pi * (SUBCARRIER_SPACING_HZ * delays)).astype(np.complex64)
-    if gains.shape[1] <= _DIRECT_MAX:  # a few positions (the per-frame path): one exponential is cheaper
-        k = np.float32(SUBCARRIER_SPACING_HZ) * (_SUBCARRIER_INDEX + 26).astype(np.float32)
-        h = np.einsum("pn,pnk->nk", z, np.exp(-2j * np.pi * (delays.astype(np.float32)[..., None] * k)))
-        return (h * (fc / subcarrier_frequencies_hz(channel))).astype(np.complex64)
     out = np.empty((N_SUBCARRIERS, gains.shape[1]), dtype=np.complex64)
     col = 0
     for k in range(-26, 27):
@@ -156,6 +175,20 @@ def frequency_response(gains: np.ndarray, delays: np.ndarray, channel: int) -> n
             z *= step
     out *= (fc / subcarrier_frequencies_hz(channel)).astype(np.float32)[:, None]
     return out.T
+
+
+def _direct_response(gains: np.ndarray, delays: np.ndarray, fc: float, f_first: float, channel: int) -> np.ndarray:
+    """The subcarrier sum with every exponential at once, phases in cycles (float64 modulo one cycle, then
+    float32): numpy's float32 cos/sin are vectorised, complex exp is not (5-8x faster for a step's frames)."""
+    base = np.mod(f_first * delays, 1.0).astype(np.float32)
+    phase = (SUBCARRIER_SPACING_HZ * delays).astype(np.float32)[..., None] * _SUBCARRIER_OFFSET
+    phase += base[..., None]
+    phase *= np.float32(-2 * np.pi)
+    e = np.empty(phase.shape, dtype=np.complex64)
+    e.real, e.imag = np.cos(phase), np.sin(phase)
+    h = np.einsum("pn,pnk->nk", gains.astype(np.complex64), e)
+    h *= (fc / subcarrier_frequencies_hz(channel)).astype(np.float32)
+    return h
 
 
 def channel_response(room: Room, antennas: Antennas, sensor: np.ndarray, facing: np.ndarray,
