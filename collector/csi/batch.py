@@ -9,6 +9,7 @@ import numpy as np
 
 from collector.csi.columns import FLOAT_COLUMNS, INT_FIELDS, STRING_COLUMNS
 from collector.csi.frame import N_LLTF, CsiFrame
+from collector.csi.printed import PendingCsi
 
 BATCH_INT = ("sensor_id",) + INT_FIELDS
 
@@ -112,6 +113,9 @@ def concat(parts: list[tuple[np.ndarray, dict]]) -> CsiBatch:
     for key in parts[0][1]:
         if key == "extra":
             continue
+        if key == "csi":
+            merged[key] = _csi(parts)
+            continue
         arrays = [c[key] for _, c in parts]
         if key == "raw" and any(a.shape[1] != width for a in arrays):
             arrays = [np.pad(a, ((0, 0), (0, width - a.shape[1]))) for a in arrays]
@@ -130,3 +134,19 @@ def concat(parts: list[tuple[np.ndarray, dict]]) -> CsiBatch:
             "extra": {k: v[idx] for k, v in merged["extra"].items()}
         }
     return CsiBatch(**merged)
+
+
+def _csi(parts: list[tuple[np.ndarray, dict]]) -> np.ndarray:
+    """The joined CSI column; a block's `PendingCsi` is decoded from its raw values straight into it."""
+    if len(parts) == 1 and not isinstance(parts[0][1]["csi"], PendingCsi):
+        return parts[0][1]["csi"]
+    out = np.empty((sum(len(o) for o, _ in parts), N_LLTF), np.complex64)
+    pos = 0
+    for o, c in parts:
+        csi, end = c["csi"], pos + len(o)
+        if isinstance(csi, PendingCsi):
+            csi.fill(c["raw"], out[pos:end])
+        else:
+            out[pos:end] = csi
+        pos = end
+    return out

@@ -40,7 +40,7 @@ from collector.csi.columns import (
 from collector.csi.frame import CSI_TOOL, ESP_RADAR, FORMATS, N_LLTF
 from collector.csi.limits import bounds
 from collector.csi.line import BY_SHAPE, MARK, MAX_LINE_CHARS, detect_format, parse_one
-from collector.csi.printed import lltf_csi, lltf_pairs
+from collector.csi.printed import PendingCsi, lltf_csi, lltf_pairs
 from collector.csi.stats import OUT_OF_RANGE, ParseStats, Rejected
 from collector.csi.values import read_values
 
@@ -170,18 +170,14 @@ def _parse_chunk(fmt: str, text: bytes, rows: np.ndarray, sensor_id: int, opts: 
 
 
 def _lltf_rows(fmt: str, raw: np.ndarray, counts: np.ndarray, secondary: np.ndarray, fwi: np.ndarray,
-               keep: np.ndarray | None, opts: ParseOptions) -> np.ndarray | None:
-    """CSI of every row (rows not kept are left unset); None when a row is too short for its LLTF."""
+               keep: np.ndarray | None, opts: ParseOptions) -> np.ndarray | PendingCsi | None:
+    """CSI of every row (rows not kept are left unset; one layout: decoded when joined, `PendingCsi`);
+    None when a row is too short for its LLTF."""
     if keep is None and (secondary == secondary[0]).all():  # the common case: one layout, no copy
         entries, need, mask = lltf_pairs(fmt, int(secondary[0]), opts)
         if counts.min() < need:
             return None
-        csi = lltf_csi(raw, entries, None)
-        if fwi.all():
-            csi[:, mask] = complex(np.nan, np.nan)
-        elif fwi.any():
-            csi[np.ix_(fwi, mask)] = complex(np.nan, np.nan)
-        return csi
+        return PendingCsi(entries, mask, fwi)
     csi = np.empty((len(raw), N_LLTF), np.complex64)
     for sel in (secondary == 0, secondary != 0):
         if keep is not None:
