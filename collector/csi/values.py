@@ -35,7 +35,8 @@ def _tokens(text: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     if not len(ends) or length.max() > 4 or sep[-1] != len(b) - 1:
         return None  # a value longer than "-128", or text that does not end with a separator
     ends -= 4
-    w = np.ndarray((len(b) - 3,), "<u4", buffer=buf, strides=(1,))[ends]  # unaligned 4-byte windows
+    # unaligned 4-byte windows; np.take: some 3x faster than fancy indexing here
+    w = np.take(np.ndarray((len(b) - 3,), "<u4", buffer=buf, strides=(1,)), ends)
     first = (4 - length.astype(_U32)) << _U32(3)  # bit offset of the value's first character in its word
     low = (_U32(1) << first) - _U32(1)  # the bytes before the value
     w &= ~low
@@ -50,7 +51,9 @@ def _tokens(text: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     if (mag - neg > 127).any():
         return None  # outside int8 (128 only as -128)
     v = mag.astype(np.int8)  # -128 wraps to itself
-    np.negative(v, out=v, where=neg)
+    sign = neg.view(np.int8)  # -v as ~v + 1 where negative: far faster than np.negative(..., where=neg)
+    v ^= -sign
+    v += sign
     closes = np.flatnonzero(b == 0x5D)  # each line's "]", in the same coordinates as the value ends + 3
     counts = np.diff(np.searchsorted(ends, closes - 3), prepend=0)
     return v, counts
