@@ -1,4 +1,5 @@
 """Parser and transport throughput: `python bench/bench_parser.py` (prints figures; not a test).
+`--tool-only`: just the ESP32-CSI-Tool lines against csiread.
 
 - the per-datagram path a simulated mission runs ~900k times: `format_line` and `parse_line` of one esp-radar
   frame as the simulated sensors make it (104 int8 values), in us per frame of thread CPU time;
@@ -132,16 +133,39 @@ def datagram_figures(repeat: int, udp_frames: int) -> None:
           f"{wall:,.0f} wall, {per_cpu:,.0f} per process-CPU second")
 
 
+def tool_figures(n_lines: int, repeat: int) -> float | None:
+    """ESP32-CSI-Tool fixture rows repeated to n_lines: csiread.ESP32, then parse_lines on 1 and 2 threads."""
+    tool_rows = FIXTURES.joinpath("esp32-csi-tool_example.csv").read_text().splitlines()[1:]
+    tool_lines = (tool_rows * (n_lines // len(tool_rows) + 1))[: n_lines]
+    theirs = csiread_rate(tool_lines, repeat)
+    theirs_cpu = csiread_rate(tool_lines, repeat, cpu=True)
+    print(f"\nESP32-CSI-Tool fixture rows repeated to {len(tool_lines):,} lines (wall; per process-CPU second):")
+    if theirs:
+        print(f"  csiread.ESP32           {theirs:>12,.0f} lines/s {theirs_cpu:>12,.0f} lines/CPU-s")
+    for threads in (1, 2):
+        wall, cpu_s = best2(lambda threads=threads: parse_lines(tool_lines, threads=threads), repeat)
+        ours, ours_cpu = len(tool_lines) / wall, len(tool_lines) / cpu_s
+        ratio = f"   ratio {ours / theirs:.2f}x wall, {ours_cpu / theirs_cpu:.2f}x CPU" if theirs else ""
+        print(f"  parse_lines threads={threads} {ours:>12,.0f} lines/s {ours_cpu:>12,.0f} lines/CPU-s{ratio}")
+
+    return theirs
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lines", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--udp-frames", type=int, default=2000)
     ap.add_argument("--datagram-only", action="store_true", help="only the per-datagram and UDP figures")
+    ap.add_argument("--tool-only", action="store_true", help="only the ESP32-CSI-Tool lines against csiread")
     args = ap.parse_args()
 
-    datagram_figures(args.repeat, args.udp_frames)
+    if not args.tool_only:
+        datagram_figures(args.repeat, args.udp_frames)
     if args.datagram_only:
+        return
+    if args.tool_only:
+        tool_figures(args.lines, args.repeat)
         return
 
     print("real fixtures (lines/s, parse_lines):")
@@ -150,18 +174,7 @@ def main() -> None:
         n = len(text.splitlines()) - 1
         print(f"  {path.name:32s} {n:>6d} rows  {n / best(lambda text=text: parse_lines(text), args.repeat):>12,.0f}")
 
-    tool_rows = FIXTURES.joinpath("esp32-csi-tool_example.csv").read_text().splitlines()[1:]
-    tool_lines = (tool_rows * (args.lines // len(tool_rows) + 1))[: args.lines]
-    theirs = csiread_rate(tool_lines, args.repeat)
-    theirs_cpu = csiread_rate(tool_lines, args.repeat, cpu=True)
-    print(f"\nESP32-CSI-Tool fixture rows repeated to {len(tool_lines):,} lines (wall; per process-CPU second):")
-    if theirs:
-        print(f"  csiread.ESP32           {theirs:>12,.0f} lines/s {theirs_cpu:>12,.0f} lines/CPU-s")
-    for threads in (1, 2):
-        wall, cpu_s = best2(lambda threads=threads: parse_lines(tool_lines, threads=threads), args.repeat)
-        ours, ours_cpu = len(tool_lines) / wall, len(tool_lines) / cpu_s
-        ratio = f"   ratio {ours / theirs:.2f}x wall, {ours_cpu / theirs_cpu:.2f}x CPU" if theirs else ""
-        print(f"  parse_lines threads={threads} {ours:>12,.0f} lines/s {ours_cpu:>12,.0f} lines/CPU-s{ratio}")
+    theirs = tool_figures(args.lines, args.repeat)
 
     print(f"\nsimulated lines ({args.lines:,} per format, format_line):")
     for fmt in FORMATS:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from itertools import islice
 from typing import BinaryIO
 
 from collector.csi.line import MAX_LINE_CHARS
@@ -24,13 +25,9 @@ def text_blocks(text: bytes) -> Iterator[bytes]:
 
 
 def list_blocks(lines: Iterable) -> Iterator[list]:
-    chunk: list = []
-    for line in lines:
-        chunk.append(line)
-        if len(chunk) == CHUNK_LINES:
-            yield chunk
-            chunk = []
-    if chunk:
+    """Lists of CHUNK_LINES lines (the last one shorter), cut by islice rather than one append per line."""
+    it = iter(lines)
+    while chunk := list(islice(it, CHUNK_LINES)):
         yield chunk
 
 
