@@ -2,8 +2,8 @@
 
 An int8 printed in decimal is at most 4 characters ("-128"), so each value is read as one little-endian
 32-bit word ending at its last character: bytes before the value are filled with '0', a leading '-' becomes
-'0' and sets the sign, four digit bytes are checked at once and combined in two multiply-adds (the usual
-"SWAR" digit parse). numpy does this for every value of a block with some twenty whole-array operations,
+'0' and sets the sign (a '-' anywhere else is caught by counting the '-' bytes), and the four digit bytes
+are combined in two multiply-adds (the usual "SWAR" digit parse). numpy does this for every value of a block with some twenty whole-array operations,
 on pieces of about 256 kB so the temporaries stay in the cache. Anything between values that is not a digit
 or '-' separates them, so `[v,v]`, `[v, v]` and `[v v ]` read alike.
 
@@ -19,14 +19,15 @@ import pyarrow as pa
 
 PIECE_BYTES = 1 << 18
 _U32 = np.uint32
-_ZEROS, _HIGH, _SIX = _U32(0x30303030), _U32(0xF0F0F0F0), _U32(0x06060606)
+_ZEROS = _U32(0x30303030)
 
 
 def _tokens(text: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     """(int8 values, values per line) of whole lines' data texts (each ending with "]"); None when unsure."""
     buf = b"   " + text  # room for the word of a value at the very start
     b = np.frombuffer(buf, np.uint8)
-    sep = np.flatnonzero((b - np.uint8(0x30) > 9) & (b != 0x2D)).astype(np.int32)  # not a digit, not '-'
+    minus = b == 0x2D
+    sep = np.flatnonzero((b - np.uint8(0x30) > 9) ^ minus).astype(np.int32)  # not a digit, not '-'
     length = sep[1:] - sep[:-1]
     length -= 1
     keep = length > 0
@@ -43,7 +44,8 @@ def _tokens(text: bytes) -> tuple[np.ndarray, np.ndarray] | None:
     w |= low & _ZEROS
     neg = ((w >> first) & _U32(0xFF)) == 0x2D
     w += (neg.astype(_U32) * _U32(3)) << first  # '-' (0x2D) + 3 = '0'
-    if not (((w & _HIGH) == _ZEROS) & (((w + _SIX) & _HIGH) == _ZEROS)).all() or (length <= neg).any():
+    # a token holds only digits and '-' (all else separates): every '-' must be a token's first character
+    if np.count_nonzero(minus) != np.count_nonzero(neg) or (length <= neg).any():
         return None  # a '-' elsewhere than first, or a lone '-'
     w -= _ZEROS
     w = w * _U32(10) + (w >> _U32(8))
