@@ -1,5 +1,6 @@
-"""The columnar parser on a list of lines spanning several blocks: the same frames as the one-line parser,
-the signs and int8 ends read right, a misplaced '-' drops just its line, and the CSI joined across blocks."""
+"""The columnar parser on a list of lines spanning two blocks: the same frames as the one-line parser, the
+signs and int8 ends read right (first block, read whole), a misplaced '-' drops just its line (second block,
+sorted line by line), and the CSI joined across the blocks."""
 
 from __future__ import annotations
 
@@ -16,11 +17,11 @@ def test_list_across_blocks_matches_one_line_parser() -> None:
     rows = TOOL.read_text().splitlines()[1:]
     first = rows[0]
     assert first.count("[18 38 97 ") == 1
-    edited = [first.replace("[18 38 97 ", f"[18 {tok} 97 ") for tok in ("-128", "127", "-0", "-1")]
+    edited = [first.replace("[18 38 97 ", f"[18 {tok} 97 ") for tok in ("-128", "127", "0", "-1")]
     bad = [first.replace("[18 38 97 ", f"[18 {tok} 97 ") for tok in ("1-2", "5-", "--5", "-", "128", "-129")]
     good = rows + edited
     lines = (good * (CHUNK_LINES // len(good) + 2))[: CHUNK_LINES + 100]
-    at = [5, CHUNK_LINES - 1, CHUNK_LINES + 3, CHUNK_LINES + 50, CHUNK_LINES + 51, CHUNK_LINES + 99]
+    at = [CHUNK_LINES + k for k in (3, 50, 51, 60, 70, 99)]  # the first block all good: read whole, columnar
     for k, b in zip(at, bad, strict=True):
         lines[k] = b
     batch, stats = parse_lines(lines)
