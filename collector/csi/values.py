@@ -3,9 +3,9 @@
 An int8 printed in decimal is at most 4 characters ("-128"), so each value is read as one little-endian
 32-bit word ending at its last character: bytes before the value are filled with '0', a leading '-' becomes
 '0' and sets the sign (a '-' anywhere else is caught by counting the '-' bytes), and the four digit bytes
-are combined in two multiply-adds (the usual "SWAR" digit parse). numpy does this for every value of a block with some twenty whole-array operations,
-on pieces of about 256 kB so the temporaries stay in the cache. Anything between values that is not a digit
-or '-' separates them, so `[v,v]`, `[v, v]` and `[v v ]` read alike.
+are combined in two multiply-adds (the usual "SWAR" digit parse). numpy does this for every value of a block
+with some twenty whole-array operations, on pieces of about 256 kB so the temporaries stay in the cache.
+Anything between values that is not a digit or '-' separates them, so `[v,v]`, `[v, v]` and `[v v ]` read alike.
 
 `read_values` gives None whenever it is not sure (a token longer than 4 characters, a '-' inside a value,
 a value outside int8, a line near the length limit): the caller then reads those lines one at a time,
