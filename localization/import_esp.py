@@ -32,6 +32,7 @@ from collector.csi.frame import CsiFrame
 from collector.recording import META_NAME, RunWriter
 from localization.import_grid import (
     DECIMALS,
+    DEFAULT_RATE_HZ,
     QUANTUM,
     ImporterError,
     check_position,
@@ -47,7 +48,6 @@ from localization.rebuild import point_chunks, rebuild, recover, sensor_counts
 
 log = logging.getLogger(__name__)
 
-DEFAULT_RATE_HZ = 50.0
 MANIFEST_COLUMNS = ("file", "sensor", "x", "y", "z", "session")
 CHUNK_ROWS = 8192  # frames per chunk of a capture being written: what memory holds of it at a time
 

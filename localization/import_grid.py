@@ -21,6 +21,7 @@ from collector.grid_file import MAX_CAPTURE_S, parse_grid
 
 QUANTUM = 1e-4  # metres: positions closer than this are the same point
 DECIMALS = 4  # QUANTUM in decimals
+DEFAULT_RATE_HZ = 50.0  # capture rate assumed when an import's input gives none
 MAX_TARGETS = 100_000
 FENCE_SLACK = 1e-6  # metres: lattice points computed as origin + i * step may land a float ulp outside
 

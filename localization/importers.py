@@ -27,6 +27,7 @@ import pyarrow.parquet as pq
 from collector.csi.frame import N_LLTF, CsiFrame
 from collector.recording import META_NAME, RecordingError, RunWriter, capture_path
 from localization.import_grid import (
+    DEFAULT_RATE_HZ,
     QUANTUM,
     ImporterError,
     pose_labels,
@@ -39,7 +40,6 @@ from localization.import_grid import (
 log = logging.getLogger(__name__)
 
 NPY_FMT, NPY_VALUES = "authors-npy", 51
-DEFAULT_RATE_HZ = 50.0
 PHASE_NOTE = ("phase lost: amplitudes only; (I, Q) chosen with I >= Q >= 0 (-128 for 128) and "
               "I^2 + Q^2 = round(amplitude^2)")
 SUBCARRIER_NOTE = "51 values -> LLTF -26..-1, +1..+25 (assumed); +26 stored as 0"
