@@ -24,7 +24,7 @@ from __future__ import annotations
 import argparse
 import pickle
 import time
-from functools import partial
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,6 @@ import torch
 from localization import zoo
 from localization.dataset import load_dataset
 from localization.evaluate import Data, EvalSettings, _cap, prepare
-from localization.models import memory
 from localization.signal import Preprocess
 from localization.smalldata import import_small_set
 from localization.splits import cv_folds
@@ -107,14 +106,14 @@ def main() -> None:
     parser.add_argument("--model", default="sis-resnet")
     parser.add_argument("--retrain", action="store_true", help="ignore a cached training")
     parser.add_argument("--unseen-share", type=float, default=None,
-                        help="diagnostic: another floor for memory.view_weights than memory.UNSEEN_SHARE")
+                        help="another prior for memory.view_weights than TrainConfig's memory_unseen_share")
     args = parser.parse_args()
-    if args.unseen_share is not None:
-        zoo.view_weights = partial(memory.view_weights, unseen_share=args.unseen_share)
     torch.set_num_threads(1)
     cache = args.cache or args.data / "cache"
     cache.mkdir(parents=True, exist_ok=True)
     s = EvalSettings(jobs=1)
+    if args.unseen_share is not None:
+        s.train_config = replace(s.train_config, memory_unseen_share=args.unseen_share)
     for name in args.splits.split(","):
         data = split_data(name, s, args.data)
         pool_y = data.train.y if data.folds is not None else np.concatenate([data.train.y, data.val.y])

@@ -34,7 +34,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from localization.models.factory import make_model, parse_kind
-from localization.models.memory import SPACES
+from localization.models.memory import SPACES, UNSEEN_SHARE
 from localization.models.sis import sis_loss
 from localization.trained import Trained, check_arrays
 
@@ -58,6 +58,10 @@ class TrainConfig:
     refit: bool = False  # after choosing the length on validation, retrain on training + validation
     # SiS's fingerprint memory (localization.models.memory): its space, or "auto" (chosen on validation), or "off"
     memory: str = "auto"
+    # The share of queries at positions never trained on that the memory's choice plans for where the training
+    # data repeats every position (models.memory.view_weights). 0 trusts the data alone: best where a test only
+    # revisits the trained positions (docs/small-data.md has both figures).
+    memory_unseen_share: float = UNSEEN_SHARE
     lambda_s: float = 0.01
     lambda_v: float = 0.1
     tau: float = 1.0
@@ -104,6 +108,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.share_task_prob: must be in [0, 1], got {self.share_task_prob}")
         if self.memory not in (*SPACES, "auto"):
             raise ValueError(f"TrainConfig.memory: {self.memory!r} not in {(*SPACES, 'auto')}")
+        if not 0 <= self.memory_unseen_share <= 1:
+            raise ValueError(f"TrainConfig.memory_unseen_share: must be in [0, 1], got {self.memory_unseen_share}")
         if not 0 <= self.moddrop_prob <= 1:
             raise ValueError(f"TrainConfig.moddrop_prob: must be in [0, 1], got {self.moddrop_prob}")
 

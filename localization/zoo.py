@@ -82,7 +82,8 @@ class NeuralModel:
         space = self.config.memory if self.kind.startswith("sis-") else "off"
         if space != "off":
             spaces = SPACES[1:] if space == "auto" else (space,)
-            choices = [self._choose_memory(parts, X_all, mask_all, y_all, g_all, sp) for sp in spaces]
+            choices = [self._choose_memory(parts, X_all, mask_all, y_all, g_all, sp, self.config.memory_unseen_share)
+                       for sp in spaces]
             choice = min(choices, key=lambda c: round(c["val_mean_error_m"], 4))  # ties: the first space
             final.attach_memory(X_all, mask_all, y_all, choice["space"], choice["k"], choice["t"], choice["rho"])
             final.meta["memory_choice"] = choice
@@ -94,7 +95,7 @@ class NeuralModel:
         return self
 
     @staticmethod
-    def _choose_memory(parts, X, mask, y, groups, space: str) -> dict:
+    def _choose_memory(parts, X, mask, y, groups, space: str, unseen_share: float) -> dict:
         """k, t and rho of the memory blend on out-of-sample rows: each (model, memory rows, validation rows)."""
         regressed, truth, views, twins = [], [], [], []
         retrieved = {k: ([], [], []) for k in NEIGHBOURS}
@@ -116,7 +117,7 @@ class NeuralModel:
                         into.append(part)
         cat = {k: tuple(np.concatenate(p) for p in parts) for k, parts in retrieved.items()}
         no_twin = 1.0 - float(np.concatenate(twins).mean())
-        w_repeat, w_unseen = view_weights(no_twin)
+        w_repeat, w_unseen = view_weights(no_twin, unseen_share)
         weights = np.where(np.concatenate(views) == 1, w_unseen, w_repeat)
         return {"space": space, "no_twin_share": no_twin, "unseen_weight": w_unseen,
                 **choose(np.concatenate(regressed), cat, np.concatenate(truth), weights)}

@@ -5,7 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from localization.models.memory import UNSEEN_SHARE, FingerprintMemory, blend, choose, gate, view_weights
+from localization.models.memory import (
+    OWN_UNSEEN_SHARE,
+    UNSEEN_SHARE,
+    FingerprintMemory,
+    blend,
+    choose,
+    gate,
+    view_weights,
+)
 
 
 def test_gate_runs_from_regression_to_retrieval():
@@ -127,12 +135,18 @@ def test_ratio_gate_only_lowers_the_weight():
     assert w[2] < 0.01 and (gate(d, 0.0, r, 0.5) == 0).all()
 
 
-def test_view_weights_make_up_the_unseen_share_the_data_lacks():
-    assert view_weights(0.5) == (1.0, 0.0) and view_weights(1.0) == (1.0, 0.0)  # the data brings enough
-    w_rep, w_uns = view_weights(0.0)
+def test_view_weights_plan_for_unseen_positions_only_where_the_data_has_none():
+    # a tenth or more of the rows without a twin: the data shows its own unseen positions, and decides alone
+    assert view_weights(OWN_UNSEEN_SHARE) == (1.0, 0.0) and view_weights(0.5) == (1.0, 0.0)
+    assert view_weights(1.0) == (1.0, 0.0)
+    w_rep, w_uns = view_weights(0.0)  # every position repeats: the prior
     assert w_uns == pytest.approx(UNSEEN_SHARE) and w_rep + w_uns == pytest.approx(1.0)
-    w_rep, w_uns = view_weights(0.2)
-    assert 0 < w_uns < UNSEEN_SHARE and w_rep * 0.2 + w_uns == pytest.approx(UNSEEN_SHARE)
+    ramp = [view_weights(p)[1] for p in np.linspace(0.0, OWN_UNSEEN_SHARE, 6)]
+    assert all(a > b for a, b in zip(ramp, ramp[1:], strict=False))  # no jump between "none" and "some"
+    assert view_weights(OWN_UNSEEN_SHARE / 2)[1] == pytest.approx(UNSEEN_SHARE / 2)
+    assert view_weights(0.0, unseen_share=0.0) == (1.0, 0.0)  # a user who only revisits trained positions
+    with pytest.raises(ValueError, match="unseen_share"):
+        view_weights(0.0, unseen_share=1.5)
 
 
 def test_weights_decide_between_repeat_visits_and_unseen_positions():

@@ -15,9 +15,9 @@ to the nearest row labelled at least UNSEEN_RADIUS_M away from the nearest row's
 stable fingerprint has r << 1, a query between positions r ~ 1. retrieved(q) is the inverse-distance mean of
 the k nearest memory labels. t = 0 is plain regression, rho = inf switches the ratio test off. k, t and rho
 are chosen on validation predictions (`choose`), never on the test set, with each validation row scored as it
-comes and as a position never trained on (`view_weights` weighs the two). Fingerprints are compared in a
-chosen space: "embedding" (the fused head's input, SiS's own learned features) or "input" (its standardised
-amplitudes).
+comes and as a position never trained on (`view_weights` weighs the two by the data's own share of unseen
+positions, or by a prior where it has none). Fingerprints are compared in a chosen space: "embedding" (the fused
+head's input, SiS's own learned features) or "input" (its standardised amplitudes).
 """
 
 from __future__ import annotations
@@ -36,9 +36,14 @@ RATIO_POWER = 8  # the ratio gate's steepness: r ~ 1 (between positions) and r <
 NEIGHBOURS = (1, 3)
 SPACES = ("off", "embedding", "input")
 UNSEEN_RADIUS_M = 0.25  # half the grid pitch: rows labelled closer belong to the query's own position
-# The share of test queries at positions never trained on that the choice plans for at least (docs/small-data.md):
-# where the training data repeats its positions less often than this, the unseen view makes up the difference.
-UNSEEN_SHARE = 1 / 3
+# The share of test queries at positions never trained on that the choice plans for where the training data
+# repeats every one of its positions, so that it cannot tell (docs/small-data.md): live flight passes between the
+# grid points, and experiment 5 tests at positions never trained on only.
+UNSEEN_SHARE = 2 / 3
+# Where at least this share of the validation rows has no twin in the memory, the data brings unseen positions
+# of its own, and its rows as they come decide alone; below it the weight of the unseen view ramps up to
+# UNSEEN_SHARE at none.
+OWN_UNSEEN_SHARE = 0.1
 CANDIDATES = 256  # neighbours searched when rows near the query's own position are skipped
 RATIO_CANDIDATES = 64  # neighbours searched for a row at another position (the ratio test) otherwise
 _EPS = 1e-9
@@ -151,11 +156,15 @@ class FingerprintMemory:
 def view_weights(no_twin_share: float, unseen_share: float = UNSEEN_SHARE) -> tuple[float, float]:
     """Weights of the (repeat-visit, unseen-position) views of the validation rows.
 
-    The repeat view is the data as it comes: a share `no_twin_share` of its rows already has no twin in the
-    memory (positions sampled once, e.g.). Where that share is below `unseen_share`, the unseen view gets the
-    weight that lifts the unseen share of the whole to `unseen_share`; else the repeat view alone decides."""
+    The repeat view is the data as it comes: a share `no_twin_share` of its rows has no twin in the memory
+    (positions sampled once, e.g.). From OWN_UNSEEN_SHARE up, those rows already show how the blend does at
+    positions it never saw, at the rate the data brings them, and the repeat view alone decides. A data set that
+    repeats every position (complete sessions of a grid) cannot tell how often a test leaves its positions: the
+    unseen view then gets `unseen_share`, a prior, ramping down to 0 as the data's own share grows."""
+    if not 0.0 <= unseen_share <= 1.0:
+        raise ValueError(f"view_weights: unseen_share must be in [0, 1], got {unseen_share}")
     p = min(max(float(no_twin_share), 0.0), 1.0)
-    u = 0.0 if p >= unseen_share or p >= 1.0 else (unseen_share - p) / (1.0 - p)
+    u = unseen_share * max(0.0, 1.0 - p / OWN_UNSEEN_SHARE)
     return 1.0 - u, u
 
 
