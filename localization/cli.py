@@ -127,6 +127,8 @@ def cmd_train(a: argparse.Namespace) -> int:
     cfg = TrainConfig.paper(seed=a.seed) if a.paper else TrainConfig(seed=a.seed, progress=sys.stderr.isatty())
     if a.epochs:
         cfg = replace(cfg, epochs=a.epochs, min_steps=0)
+    if a.memory_unseen_share is not None:
+        cfg = replace(cfg, memory_unseen_share=a.memory_unseen_share)
     small = len(ds) < CV_BELOW
     scored = []
     for kind in candidates:
@@ -273,6 +275,17 @@ def cmd_simulate(a: argparse.Namespace) -> int:
     return 0
 
 
+def _share(text: str) -> float:
+    """A share in [0, 1] (argparse turns the error into one line naming the option)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {text}")
+    return value
+
+
 def parser(models_help: bool = True) -> argparse.ArgumentParser:
     """The command line; `models_help=False` leaves the model list out of evaluate's help (it needs torch)."""
     first, _, rest = __doc__.partition("\n")
@@ -304,6 +317,10 @@ def parser(models_help: bool = True) -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--paper", action="store_true", help="the paper's training preset")
     t.add_argument("--epochs", type=int, help="override the preset's number of epochs")
+    t.add_argument("--memory-unseen-share", type=_share, metavar="S",
+                   help="SiS's memory: the share of queries at never-trained positions it plans for where the "
+                        "training data repeats every position (default 2/3; 0 for tests that only revisit "
+                        "trained positions; docs/small-data.md)")
     t.add_argument("--out", type=Path, required=True, help="checkpoint file (.pt)")
     t.set_defaults(func=cmd_train)
 

@@ -42,6 +42,13 @@ def test_unknown_model_names_list_the_known_ones(tmp_path, capsys):
     assert code == 2 and "unknown modles" in err and "small_data" in err
 
 
+@pytest.mark.parametrize("value", ["1.5", "-0.1", "two"])
+def test_memory_unseen_share_out_of_range_is_refused_by_name(value, tmp_path, capsys):
+    code, _, err = run(["train", "--memory-unseen-share", value, "--out", str(tmp_path / "m.pt")], capsys)
+    lines = [line for line in err.splitlines() if "error:" in line]  # argparse's usage, then one error line
+    assert code == 2 and len(lines) == 1 and "--memory-unseen-share" in lines[0] and value in lines[0], err
+
+
 def test_help_says_what_it_is_once_without_markdown(capsys):
     with pytest.raises(SystemExit):
         cli.main(["--help"])
