@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from localization.models.memory import SPACES, FingerprintMemory, blend
+from localization.models.memory import SPACES, blend
+from localization.models.sensor_memory import SensorMemory
 from localization.models.sis import SingleTaskModel, SisModel
 
 if TYPE_CHECKING:
@@ -35,7 +37,7 @@ class Trained:
     meta: dict = field(default_factory=dict)  # plain types: preprocessing, sensor ids, subcarriers, data
     # SiS's fingerprint memory (localization.models.memory): {"space", "k", "t", "rho", "X", "mask", "y"} or None
     memory: dict | None = None
-    _memory_index: FingerprintMemory | None = field(default=None, repr=False, compare=False)
+    _memory_index: SensorMemory | None = field(default=None, repr=False, compare=False)
 
     def _batches(self, X: np.ndarray, mask: np.ndarray):
         X, mask = check_arrays(X, mask, None, "X", self.model.n_sensors, self.model.f)
@@ -50,7 +52,9 @@ class Trained:
         regressed = self.regress(X, mask)
         if not self.memory or self.memory["t"] == 0 or len(regressed) == 0:
             return regressed
-        retrieved, d, r = self.memory_index().query(self.features(X, mask, self.memory["space"]), self.memory["k"])
+        X, mask = check_arrays(X, mask, None, "X", self.model.n_sensors, self.model.f)
+        retrieved, d, r = self.memory_index().query(self.parts(X, mask, self.memory["space"]), mask,
+                                                    self.memory["k"])
         return blend(regressed, retrieved, d, self.memory["t"], r, self.memory.get("rho", math.inf))
 
     def regress(self, X: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -60,6 +64,12 @@ class Trained:
 
     def features(self, X: np.ndarray, mask: np.ndarray, space: str) -> np.ndarray:
         """Fingerprints (N, D) in `space`: "embedding" (the fused head's input) or "input" (standardised)."""
+        X, mask = check_arrays(X, mask, None, "X", self.model.n_sensors, self.model.f)
+        return self.pool(self.parts(X, mask, space), mask, space)
+
+    def parts(self, X: np.ndarray, mask: np.ndarray, space: str) -> np.ndarray:
+        """Per-sensor parts (N, S, d) of the fingerprints: SiS's per-sensor features, or the standardised input.
+        A sensor's part does not depend on the others, so `pool` can leave any of them out afterwards."""
         if not isinstance(self.model, SisModel) or space not in SPACES[1:]:
             raise ValueError(f"{self.kind}: no fingerprint space {space!r} (SiS only; one of {SPACES[1:]})")
         X, mask = check_arrays(X, mask, None, "X", self.model.n_sensors, self.model.f)
@@ -68,14 +78,25 @@ class Trained:
         with torch.no_grad():
             for a in range(0, len(X), step):
                 x, m = torch.from_numpy(X[a:a + step]), torch.from_numpy(mask[a:a + step])
-                f = self.model.embedding(x, m) if space == "embedding" else self.model._standardise(x, m)
-                out.append(f.reshape(len(x), -1).numpy())
-        return np.concatenate(out) if out else np.zeros((0, 1), np.float32)
+                out.append((self.model.features(x, m) if space == "embedding" else self.model._standardise(x, m)
+                            ).numpy())
+        width = self.model.f if space == "input" else self.model.settings["f_h"]
+        return np.concatenate(out) if out else np.zeros((0, self.model.n_sensors, width), np.float32)
 
-    def memory_index(self) -> FingerprintMemory:
+    def pool(self, parts: np.ndarray, mask: np.ndarray, space: str) -> np.ndarray:
+        """Fingerprints (N, D) from per-sensor parts with only the sensors in `mask` (N, S) present."""
+        mask = np.asarray(mask, bool)
+        if space == "input":  # the standardised amplitudes of the present sensors, zeros elsewhere
+            return (parts * mask[:, :, None]).reshape(len(parts), -1).astype(np.float32)
+        with torch.no_grad():
+            return self.model._pool(torch.from_numpy(parts), torch.from_numpy(mask)).numpy()
+
+    def memory_index(self) -> SensorMemory:
+        """The memory, taken with each query's own sensors (models.sensor_memory)."""
         if self._memory_index is None:
-            m = self.memory
-            self._memory_index = FingerprintMemory(self.features(m["X"], m["mask"], m["space"]), m["y"])
+            m, space = self.memory, self.memory["space"]
+            self._memory_index = SensorMemory(self.parts(m["X"], m["mask"], space), m["mask"], m["y"],
+                                              partial(self.pool, space=space))
         return self._memory_index
 
     def attach_memory(self, X: np.ndarray, mask: np.ndarray, y: np.ndarray, space: str, k: int, t: float,

@@ -17,11 +17,13 @@ After fit, `chosen` says in one line what was chosen and its validation score. T
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 
 from localization.models.baselines import DISTANCES, KnnFingerprint, LocLite, Sslul
-from localization.models.memory import NEIGHBOURS, SPACES, FingerprintMemory, choose, view_weights
+from localization.models.memory import NEIGHBOURS, SPACES, choose, view_weights
+from localization.models.sensor_memory import SensorMemory
 from localization.train import TrainConfig, Trained, refit, train_model, train_model_cv
 
 NEURAL = ("sis-mobilenet", "sis-resnet", "sis-inception", "single-task-mobilenet", "single-task-resnet",
@@ -102,8 +104,9 @@ class NeuralModel:
         for model, inside, held in parts:
             g_in = groups[inside] if _multi(groups) else None
             g_held = groups[held] if g_in is not None else None
-            memory = FingerprintMemory(model.features(X[inside], mask[inside], space), y[inside], g_in)
-            F, reg = model.features(X[held], mask[held], space), model.regress(X[held], mask[held])
+            memory = SensorMemory(model.parts(X[inside], mask[inside], space), mask[inside], y[inside],
+                                  partial(model.pool, space=space), g_in)
+            P, reg = model.parts(X[held], mask[held], space), model.regress(X[held], mask[held])
             twins.append(memory.has_twin(y[held], g_held))
             # Each validation row twice: as it comes (a repeat visit where its position is in the memory, from
             # another session where there are several) and as a position never trained on (rows near its own
@@ -113,7 +116,8 @@ class NeuralModel:
                 truth.append(y[held])
                 views.append(np.full(len(held), view))
                 for k in NEIGHBOURS:
-                    for into, part in zip(retrieved[k], memory.query(F, k, g_held, away_from=away), strict=True):
+                    for into, part in zip(retrieved[k], memory.query(P, mask[held], k, g_held, away_from=away),
+                                          strict=True):
                         into.append(part)
         cat = {k: tuple(np.concatenate(p) for p in parts) for k, parts in retrieved.items()}
         no_twin = 1.0 - float(np.concatenate(twins).mean())

@@ -14,6 +14,7 @@ from localization.models.memory import (
     gate,
     view_weights,
 )
+from localization.models.sensor_memory import SensorMemory
 
 
 def test_gate_runs_from_regression_to_retrieval():
@@ -175,3 +176,38 @@ def test_has_twin_looks_at_labels_of_other_groups_only():
     np.testing.assert_array_equal(memory.has_twin(np.array([[0.1, 0, 0], [1.5, 0, 0]])), [True, False])
     # Position 0 is in both groups, position 1 only in group 0: a group-0 query there has no twin elsewhere.
     np.testing.assert_array_equal(memory.has_twin(y[[0, 2]], groups=np.array([0, 0])), [True, False])
+
+
+def _concat(parts: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return (parts * mask[:, :, None]).reshape(len(parts), -1)
+
+
+def test_sensor_memory_compares_a_query_with_rows_taken_with_its_own_sensors():
+    rng = np.random.default_rng(0)
+    y = rng.uniform(0, 5, (40, 3))
+    parts = rng.normal(size=(40, 3, 4)).astype(np.float32)
+    mask = np.ones((40, 3), bool)
+    mask[:5, 0] = False  # some memory rows lost sensor 1 already
+    memory = SensorMemory(parts, mask, y, _concat)
+    q = parts[10:20] + 0.01 * rng.normal(size=(10, 3, 4)).astype(np.float32)
+    q[:, 2] += 50.0  # sensor 3's part is garbage; the query has lost it
+    qmask = np.ones((10, 3), bool)
+    qmask[:, 2] = False
+    ret, d, _ = memory.query(q, qmask, k=1)
+    np.testing.assert_allclose(ret, y[10:20], atol=1e-6)  # every twin found without sensor 3
+    full = FingerprintMemory(_concat(parts, mask), y)  # against every-sensor rows the twins are missed
+    assert np.abs(full.query(_concat(q, qmask), 1)[0] - y[10:20]).max() > 0.1
+    assert np.all(np.isfinite(d))
+
+
+def test_sensor_memory_with_nothing_to_compare_falls_back_to_the_regression():
+    rng = np.random.default_rng(1)
+    parts, y = rng.normal(size=(6, 3, 2)).astype(np.float32), rng.uniform(0, 5, (6, 3))
+    mask = np.zeros((6, 3), bool)
+    mask[:, :2] = True  # no memory row has sensor 3
+    memory = SensorMemory(parts, mask, y, _concat, groups=np.zeros(6, int))
+    qmask = np.array([[False, False, True], [True, True, False]])
+    _, d, _ = memory.query(parts[:2], qmask, k=1)
+    assert np.isinf(d[0]) and gate(d, 3.0)[0] == 0.0  # only sensor 3: nothing to compare with
+    _, d, _ = memory.query(parts[:2], np.ones((2, 3), bool) & [True, True, False], groups=np.zeros(2, int))
+    assert np.isinf(d).all()  # every memory row is in the query's own group

@@ -273,3 +273,20 @@ def test_fingerprint_memory_predicts_and_round_trips(trained_sis, data, tmp_path
     np.testing.assert_allclose(loaded.predict(Xv, mv), sis.predict(Xv, mv), atol=1e-6)
     sis.attach_memory(X, m, y, "input", k=3, t=0.0)  # t = 0: the network alone
     np.testing.assert_array_equal(sis.predict(Xv, mv), sis.regress(Xv, mv))
+
+
+@pytest.mark.parametrize("space", ["embedding", "input"])
+def test_memory_compares_a_query_missing_a_sensor_with_rows_missing_it_too(trained_sis, data, space):
+    """A sensor that drops out: the twin is still found, among memory rows taken without that sensor."""
+    import copy
+
+    (X, m, y), _ = data
+    sis = copy.deepcopy(trained_sis)
+    sis.attach_memory(X, m, y, space, k=1, t=2.0)
+    drop = m[:32].copy()
+    drop[:, 1] = False
+    assert np.abs(sis.predict(X[:32], drop) - y[:32]).max() < 1e-4
+    mixed = m[:32].copy()
+    mixed[::2, 0] = False  # two sensor patterns in one call
+    mixed[1::4, 2] = False
+    assert np.abs(sis.predict(X[:32], mixed) - y[:32]).max() < 1e-4

@@ -44,6 +44,7 @@ UNSEEN_SHARE = 2 / 3
 # of its own, and its rows as they come decide alone; below it the weight of the unseen view ramps up to
 # UNSEEN_SHARE at none.
 OWN_UNSEEN_SHARE = 0.1
+SPACING_PROBE = 2000  # rows whose nearest neighbours measure the memory's spacing d_ref (a median: a sample will do)
 CANDIDATES = 256  # neighbours searched when rows near the query's own position are skipped
 RATIO_CANDIDATES = 64  # neighbours searched for a row at another position (the ratio test) otherwise
 _EPS = 1e-9
@@ -55,6 +56,7 @@ def gate(d: np.ndarray, t: float, r: np.ndarray | None = None, rho: float = math
     if t == 0:
         return np.zeros_like(d)
     w = np.ones_like(d) if math.isinf(t) else 1.0 / (1.0 + (d / t) ** 4)
+    w = np.where(np.isinf(d), 0.0, w)  # nothing to compare with (models.sensor_memory): the regression
     if r is not None and not math.isinf(rho):
         w = w / (1.0 + (r / rho) ** RATIO_POWER)
     return w
@@ -87,7 +89,10 @@ class FingerprintMemory:
         self._index: dict = {}
         # d_ref: the median distance from a row to its nearest other, non-identical row (exact duplicates, which
         # float32 rounding leaves ~1e-7 apart, are not a spacing: the tolerance is relative to the rows' norm).
-        d, _ = self._nn(None).kneighbors(self.F, min(len(self.F), 8))
+        probe = self.F
+        if len(probe) > SPACING_PROBE:  # a fixed sample: the same memory always gets the same d_ref
+            probe = probe[np.sort(np.random.default_rng(0).choice(len(probe), SPACING_PROBE, replace=False))]
+        d, _ = self._nn(None).kneighbors(probe, min(len(self.F), 8))
         tol = 1e-5 * (float(np.sqrt((self.F.astype(np.float64) ** 2).sum(axis=1).mean())) + _EPS)
         apart = d[:, 1:] > tol
         spacing = d[:, 1:][np.arange(len(d)), np.argmax(apart, axis=1)][apart.any(axis=1)]
