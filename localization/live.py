@@ -19,6 +19,7 @@ Rerun (localization.live_log).
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import queue
@@ -266,15 +267,21 @@ def run_live(model_path: str | Path, duration_s: float | None = None, rate_hz: f
         torch.set_num_threads(threads)
 
 
+def warm_up(trained: Trained, n_sensors: int) -> None:
+    """Pay the slow first calls before the stream starts: torch's, and the fingerprint memory's one index per
+    sensor pattern (models.sensor_memory), so that a pattern a lost frame makes is not built mid-flight."""
+    for pattern in itertools.product((False, True), repeat=n_sensors):
+        if any(pattern):
+            trained.predict(np.ones((2, n_sensors, trained.model.f), np.float32), np.tile(np.array(pattern), (2, 1)))
+
+
 def _stream(trained: Trained, sensors: Sensors, frames: queue.Queue, clock: Clock, rate_hz: float,
             duration_s: float | None, out: TextIO, truth: Any, log: Any) -> LiveStats:
     stats = LiveStats()
     sensor_ids = list(sensors.ids)
     capture_id = f"live-{uuid.uuid4().hex[:8]}"
     n = int(math.ceil((duration_s + 5.0) * rate_hz)) if duration_s is not None else 2**31 - 1
-    for k in range(1, len(sensor_ids) + 1):  # torch's first calls are slow: pay that before the stream starts
-        mask = np.tile(np.arange(len(sensor_ids)) < k, (2, 1))
-        trained.predict(np.ones((2, len(sensor_ids), N_LLTF), np.float32), mask)
+    warm_up(trained, len(sensor_ids))
     t0 = clock.now()
     core = LiveLocalizer(trained, sensor_ids, rate_hz, t_start=t0)
     acked = sensors.start_capture(capture_id, n, rate_hz)

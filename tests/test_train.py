@@ -290,3 +290,7 @@ def test_memory_compares_a_query_missing_a_sensor_with_rows_missing_it_too(train
     mixed[::2, 0] = False  # two sensor patterns in one call
     mixed[1::4, 2] = False
     assert np.abs(sis.predict(X[:32], mixed) - y[:32]).max() < 1e-4
+    from localization.live import warm_up
+
+    warm_up(sis, 3)  # `localize live` builds every pattern's index before its stream starts
+    assert len(sis.memory_index()._by_pattern) == 7
