@@ -52,7 +52,6 @@ class Trained:
         regressed = self.regress(X, mask)
         if not self.memory or self.memory["t"] == 0 or len(regressed) == 0:
             return regressed
-        X, mask = check_arrays(X, mask, None, "X", self.model.n_sensors, self.model.f)
         retrieved, d, r = self.memory_index().query(self.parts(X, mask, self.memory["space"]), mask,
                                                     self.memory["k"])
         return blend(regressed, retrieved, d, self.memory["t"], r, self.memory.get("rho", math.inf))
@@ -64,7 +63,6 @@ class Trained:
 
     def features(self, X: np.ndarray, mask: np.ndarray, space: str) -> np.ndarray:
         """Fingerprints (N, D) in `space`: "embedding" (the fused head's input) or "input" (standardised)."""
-        X, mask = check_arrays(X, mask, None, "X", self.model.n_sensors, self.model.f)
         return self.pool(self.parts(X, mask, space), mask, space)
 
     def parts(self, X: np.ndarray, mask: np.ndarray, space: str) -> np.ndarray:

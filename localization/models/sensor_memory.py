@@ -60,7 +60,8 @@ class SensorMemory:
             g = None if groups is None or index.groups is None else np.asarray(groups)[rows]
             if g is not None:  # only queries with some memory row outside their own group
                 alone = [v for v in np.unique(g) if not np.any(index.groups != v)]
-                rows, g = rows[~np.isin(g, alone)], g[~np.isin(g, alone)]
+                keep = ~np.isin(g, alone)
+                rows, g = rows[keep], g[keep]
                 if len(rows) == 0:
                     continue
             out[rows], dist[rows], ratio[rows] = index.query(
